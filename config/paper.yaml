@@ -1,0 +1,72 @@
+# The paper's simulation scenario (Tuan & Ha 2024, Sec. 6.1, Tables II, III),
+# in SI units. Readings of ambiguous values: docs/paper_readings.md.
+robot:
+  # Table II. Lengths printed in mm, here in m.
+  m: [0.25, 0.27, 0.25, 0.27]          # link masses m1..m4 [kg]
+  l: [0.135, 0.147, 0.135, 0.147]      # link lengths l1..l4 [m]
+  I: [0.03, 0.036, 0.03, 0.036]        # link inertias about the COM [kg m^2], as printed
+  k: [0.065, 0.070, 0.065, 0.070]      # joint-to-COM distances k1..k4 [m]
+  g: 9.81                              # gravity [m/s^2], along -y
+  base1: [-0.08769, -0.0035]           # base of arm 1 (joints q1, q2) [m]
+  base2: [0.08769, -0.0035]            # base of arm 2 (joints q3, q4) [m]
+  q0: [0.0, 2.6179938779914944, 3.141592653589793, -2.6179938779914944]  # [0, 5pi/6, pi, -5pi/6] rad
+  object_mass: 0.3                     # gripped object [kg], held from the end of phase 1
+  object_width: 0.010                  # d1: gripper spacing at pick-up [m]
+  # Printed in Table II but used by nothing in the paper; kept for the record.
+  unexplained: {zeta: 0.35, d2: 0.147}
+
+friction:
+  # Eq. 15: T_f = b |D^eta q|^mu D^eta q. b printed "110", read as N*mm*s^eta.
+  b: [0.110, 0.110, 0.110, 0.110]      # [N m s^eta]
+  mu: [0.4, 0.4, 0.4, 0.4]             # [-]
+  eta: 0.65                            # fractional order of the viscoelastic term [-]
+
+gains:
+  # Table III.
+  scheme1:
+    beta: [5.0, 4.0, 4.0, 3.0]
+    lambda: [0.04, 0.05, 0.03, 0.05]
+    K: [4.0, 4.0, 5.0, 5.0]
+    zeta1: 0.8
+    epsilon: 0.05
+    Upsilon: [1.2, 1.6, 0.8, 1.4]
+  scheme2:
+    beta: [4.0, 5.0, 3.5, 3.0]
+    gamma: [0.1, 0.25, 0.2, 0.3]
+    K: [5.0, 4.0, 6.0, 5.0]
+    zeta2: 3
+    epsilon: 0.05
+    Upsilon: [1.4, 1.2, 1.7, 0.9]
+
+controller:
+  alpha: 0.95                          # fractional order of the sliding surface, (0, 1)
+  torque_limit: [5.0, 5.0, 5.0, 5.0]   # |T_i| saturation [N m]
+  adaptation: derivative               # reading of eq. 54; see docs/paper_readings.md
+
+trajectory:
+  # Sec. 6.1 path, SI. Times in s.
+  gripper_start: [[-0.080, 0.070], [0.080, 0.070]]
+  gripper_pick: [[-0.060, 0.150], [-0.050, 0.150]]
+  obstacle_centre: [0.0, 0.150]
+  arc_radius: 0.055
+  arc_angle_deg: 45.0                  # "half-quarter of a circle", clockwise over the top
+  t_phase1: 2.0                        # phase 1 motion: grippers to the pick points
+  t_grasp: 1.0                         # hold while grasping; object attached at its start
+  t_phase2: 2.0                        # phase 2 motion: object along the arc
+  t_hold: 3.0                          # final hold
+
+faults:
+  # Eq. 16, 63, 64. kappa scales phi1 (paper: 1e3 in another unit system).
+  kappa: 0.01                          # [N m]
+  phi1_onset: 4.0                      # t_f of motor 1 [s]
+  phi3_onset: 4.5                      # t_f of motor 3 [s]
+  rates: [1.5, 0.0, 1.2, 0.0]          # evolution rates a_i [1/s]
+  phi3_loss: 0.8                       # motor 3 loses 80 % of its torque
+
+disturbance:
+  # Bounded disturbance D(t) = amplitude * sin(2 pi f t + phase), per joint.
+  amplitude: [0.005, 0.005, 0.005, 0.005]   # [N m]
+  frequency: [0.5, 0.7, 0.6, 0.8]           # [Hz]
+
+sim:
+  dt: 0.001                            # control and plant step [s]

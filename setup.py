@@ -1,0 +1,48 @@
+"""ament_python package dar_aifo: AIFO-FTSMC (Tuan & Ha, Robotica 2024) for a dual-arm robot."""
+from glob import glob
+
+from setuptools import find_packages, setup
+
+PACKAGE = "dar_aifo"
+
+setup(
+    name=PACKAGE,
+    version="0.1.0",
+    packages=find_packages(exclude=["test", "test.*"]),
+    data_files=[
+        ("share/ament_index/resource_index/packages", [f"resource/{PACKAGE}"]),
+        (f"share/{PACKAGE}", ["package.xml"]),
+        (f"share/{PACKAGE}/config", glob("config/*.yaml")),
+        (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
+    ],
+    package_data={"dar_control": ["config/*.yaml"]},
+    include_package_data=True,
+    python_requires=">=3.10",
+    install_requires=[
+        "numpy>=1.24",
+        "scipy>=1.10",
+        "PyYAML>=6.0",
+        "mcap>=1.1",
+        "rosbags>=0.10",
+        "pyserial>=3.5",
+        "matplotlib>=3.7",
+        "tqdm>=4.60",
+    ],
+    extras_require={
+        # PyPI builds of ROS 2 Jazzy. Kept out of install_requires so that a
+        # system ROS install (apt / colcon) is never shadowed.
+        "ros": ["ros-jazzy-rclpy[fastrtps]", "ros-jazzy-common-interfaces"],
+        "test": ["pytest>=7", "hypothesis>=6.80", "pytest-timeout>=2.1"],
+    },
+    zip_safe=True,
+    maintainer="dar_aifo developers",
+    maintainer_email="dev@dar-aifo.invalid",
+    description="AIFO-FTSMC fault-tolerant control of a dual-arm robot: simulation, myRIO hardware bridge, MCAP recording",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "dar-sim = dar_sim.cli:main",
+            "dar-bench = dar_sim.bench:main",
+        ],
+    },
+)

@@ -20,6 +20,7 @@ setup(
     python_requires=">=3.10",
     install_requires=[
         "numpy>=1.24",
+        "numba>=0.59",
         "scipy>=1.10",
         "PyYAML>=6.0",
         "mcap>=1.1",

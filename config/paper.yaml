@@ -56,12 +56,11 @@ trajectory:
   t_hold: 3.0                          # final hold
 
 faults:
-  # Eq. 16, 63, 64. kappa scales phi1 (paper: 1e3 in another unit system).
-  kappa: 0.01                          # [N m]
-  phi1_onset: 4.0                      # t_f of motor 1 [s]
-  phi3_onset: 4.5                      # t_f of motor 3 [s]
-  rates: [1.5, 0.0, 1.2, 0.0]          # evolution rates a_i [1/s]
-  phi3_loss: 0.8                       # motor 3 loses 80 % of its torque
+  # Eq. 16, 63, 64: applied torque T_i + eta_i(t) phi_i, eta_i = 1 - exp(-a_i (t - t_f)).
+  # The paper's "eta = diag(1.5, 0, 1.2, 0)" are the evolution rates a_i.
+  # phi1 is scaled by kappa (paper: 1e3, from another unit system; see docs).
+  - {kind: paper_phi1, joint: 1, onset: 4.0, rate: 1.5, kappa: 0.01}     # kappa [N m]
+  - {kind: loss_of_effectiveness, joint: 3, onset: 4.5, rate: 1.2, loss: 0.8}   # motor 3 keeps 20 %
 
 disturbance:
   # Bounded disturbance D(t) = amplitude * sin(2 pi f t + phase), per joint.

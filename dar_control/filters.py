@@ -1,0 +1,79 @@
+"""Streaming filters for measured joint signals (the paper's rig low-pass
+filters its encoder feedback, Sec. 6.2). Used by the simulated encoder and
+by the myRIO bridge: one implementation.
+"""
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from . import validate as v
+from .errors import DomainError
+
+
+class LowPass:
+    """Second-order Butterworth low-pass per channel (bilinear transform,
+    cut-off pre-warped), direct form II transposed; state explicit.
+
+    ``cutoff_hz = inf`` passes the signal through unchanged. The first
+    sample initialises the state to steady state (no start-up transient).
+    """
+
+    def __init__(self, n: int, cutoff_hz: float, dt: float):
+        self.n = int(n)
+        self.dt = v.positive("dt", dt)
+        self.cutoff_hz = v.in_range("cutoff_hz", cutoff_hz, 0.0, None, lo_open=True)
+        if math.isinf(self.cutoff_hz):
+            self._b = self._a = None
+        else:
+            nyq = 0.5 / self.dt
+            if self.cutoff_hz >= nyq:
+                raise DomainError(f"cutoff_hz = {cutoff_hz} is out of range; allowed (0, {nyq:g}) Hz at dt = {dt} s")
+            k = math.tan(math.pi * self.cutoff_hz * self.dt)
+            q = math.sqrt(2.0)
+            norm = 1.0 / (1.0 + q * k + k * k)
+            b0 = k * k * norm
+            self._b = (b0, 2.0 * b0, b0)
+            self._a = (2.0 * (k * k - 1.0) * norm, (1.0 - q * k + k * k) * norm)
+        self.reset()
+
+    def reset(self) -> None:
+        self._z1 = np.zeros(self.n)
+        self._z2 = np.zeros(self.n)
+        self._primed = False
+
+    def step(self, x) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        if self._b is None:
+            return x.copy()
+        b0, b1, b2 = self._b
+        a1, a2 = self._a
+        if not self._primed:  # steady state for a constant input x
+            self._z1 = (b1 + b2 - (a1 + a2)) * x
+            self._z2 = (b2 - a2) * x
+            self._primed = True
+        y = b0 * x + self._z1
+        self._z1 = b1 * x - a1 * y + self._z2
+        self._z2 = b2 * x - a2 * y
+        return y
+
+
+class VelocityEstimator:
+    """Velocity from sampled positions: backward difference, then low-pass."""
+
+    def __init__(self, n: int, cutoff_hz: float, dt: float):
+        self._lp = LowPass(n, cutoff_hz, dt)
+        self.dt = self._lp.dt
+        self.reset()
+
+    def reset(self) -> None:
+        self._lp.reset()
+        self._prev = None
+
+    def step(self, q, dt: float | None = None) -> np.ndarray:
+        q = np.asarray(q, dtype=float)
+        dt = self.dt if dt is None else v.positive("dt", dt)
+        raw = np.zeros_like(q) if self._prev is None else (q - self._prev) / dt
+        self._prev = q.copy()
+        return self._lp.step(raw)

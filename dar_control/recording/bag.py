@@ -1,0 +1,924 @@
+"""rosbag2-compatible MCAP bags: :class:`BagWriter` and the readers.
+
+A bag is a directory ``<dir>/`` holding ``<dir>_0.mcap`` and, once closed,
+``metadata.yaml`` (rosbag2 version 9, storage ``mcap``), readable by rosbag2,
+rosbags and the mcap tools.  The MCAP file has profile ``ros2``, one
+``ros2msg`` schema per message type, ``cdr`` channels with the
+``offered_qos_profiles`` / ``topic_type_hash`` metadata rosbag2 writes,
+zstd-compressed chunks with message indexes, a summary section, a
+``rosbag2`` metadata record and the run configuration as metadata record
+``dar_aifo.config`` (every value a JSON string; also in ``custom_data`` of
+metadata.yaml under keys ``dar_aifo.config.<key>``).
+
+Write path.  Records are appended to an in-memory chunk; a message is
+committed by a single list append, so an exception that lands inside
+:meth:`BagWriter.write` (KeyboardInterrupt from a signal) leaves no torn
+record behind.  A full chunk goes to the OS in one unbuffered write with
+SIGINT/SIGTERM blocked, so after SIGKILL only the open chunk is lost and
+:func:`dar_control.recording.recover.recover_bag` restores the rest.
+Schemas, channels and the configuration are written outside chunks at once.
+
+Readers work on a bag directory or a bare ``.mcap`` by one linear pass
+(mcap's StreamReader for the record framing, a tight loop for chunk
+contents); a file without footer is read as far as its complete chunks go,
+with a :class:`TruncatedBagWarning`.
+"""
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import enum
+import json
+import os
+import shutil
+import signal
+import struct
+import tempfile
+import threading
+import time
+import warnings
+import zlib
+from collections.abc import Iterable, Iterator, Mapping, Sequence
+from io import BytesIO
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.exceptions import McapError
+from mcap.records import (Channel, Chunk, ChunkIndex, DataEnd, Footer, Header, Message, Metadata,
+                          MetadataIndex, Schema, Statistics, SummaryOffset)
+from mcap.stream_reader import StreamReader
+
+from dar_control.errors import BagError, DomainError
+from dar_control.recording import msgdefs
+
+CONFIG_RECORD = "dar_aifo.config"
+CUSTOM_DATA_PREFIX = "dar_aifo.config."
+_MAGIC = b"\x89MCAP0\r\n"
+_MSG = struct.Struct("<BQHIQQ")       # opcode, length, channel id, sequence, log time, publish time
+_REC = struct.Struct("<BQ")
+_MSG_INDEX = struct.Struct("<BQHI")   # opcode, length, channel id, byte length of (time, offset) pairs
+_SIGNALS = {signal.SIGINT, signal.SIGTERM}
+_INFINITE = {"sec": 9223372036, "nsec": 854775807}   # RMW_DURATION_INFINITE as rosbag2 writes it
+_QOS_NAMES = {  # rmw enum values (metadata version <= 8) -> version-9 names
+    "history": ["system_default", "keep_last", "keep_all", "unknown"],
+    "reliability": ["system_default", "reliable", "best_effort", "unknown", "best_available"],
+    "durability": ["system_default", "transient_local", "volatile", "unknown", "best_available"],
+    "liveliness": ["system_default", "automatic", "manual_by_node", "manual_by_topic", "unknown",
+                   "best_available"],
+}
+
+
+class TruncatedBagWarning(UserWarning):
+    """A bag whose MCAP file has no footer (writer killed or still writing)."""
+
+
+class SignalInterrupt(KeyboardInterrupt):
+    """Raised by :func:`raise_on_signals` for SIGINT or SIGTERM; ``exit_code`` = 128 + signum."""
+
+    def __init__(self, signum: int) -> None:
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+        self.exit_code = 128 + signum
+
+
+@contextlib.contextmanager
+def raise_on_signals(signums: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -> Iterator[None]:
+    """Turn SIGINT/SIGTERM into :class:`SignalInterrupt` so ``finally``/``with`` blocks run.
+
+    Default SIGTERM kills Python without unwinding; inside this context a
+    ``with BagWriter(...)`` block finalises the bag on either signal.  Main
+    thread only (a ``signal.signal`` rule).  With rclpy, call
+    ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)`` first.
+    """
+    def handler(signum: int, frame: Any) -> None:
+        raise SignalInterrupt(signum)
+
+    old = {s: signal.signal(s, handler) for s in signums}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+@contextlib.contextmanager
+def _signals_blocked() -> Iterator[None]:
+    """Defer SIGINT/SIGTERM (and the exceptions their handlers raise) over a critical section."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, old)
+
+
+# --------------------------------------------------------------------------- QoS and config
+def _duration(value: Any, what: str) -> dict[str, int]:
+    if value is None:
+        return dict(_INFINITE)
+    if isinstance(value, Mapping):
+        return {"sec": int(value["sec"]), "nsec": int(value["nsec"])}
+    ns = getattr(value, "nanoseconds", value)  # rclpy Duration or int ns
+    try:
+        sec, nsec = divmod(int(ns), 1_000_000_000)
+    except (TypeError, ValueError):
+        raise DomainError(f"QoS {what} must be None, int ns, {{sec, nsec}} or a Duration; got {value!r}") from None
+    return {"sec": sec, "nsec": nsec}
+
+
+def _policy(kind: str, value: Any) -> str:
+    names = _QOS_NAMES[kind]
+    if isinstance(value, enum.Enum):
+        value = value.name.lower()
+    if isinstance(value, int) and 0 <= value < len(names):
+        return names[value]
+    if isinstance(value, str) and value.lower() in names:
+        return value.lower()
+    raise DomainError(f"QoS {kind} {value!r} not one of {names}")
+
+
+def qos_profile(*, history: Any = "keep_last", depth: int = 10, reliability: Any = "reliable",
+                durability: Any = "volatile", deadline: Any = None, lifespan: Any = None,
+                liveliness: Any = "automatic", liveliness_lease_duration: Any = None,
+                avoid_ros_namespace_conventions: bool = False) -> dict[str, Any]:
+    """One offered QoS profile in the rosbag2 metadata-version-9 form (durations None = infinite)."""
+    if int(depth) < 0:
+        raise DomainError(f"QoS depth must be >= 0, got {depth}")
+    return {
+        "history": _policy("history", history), "depth": int(depth),
+        "reliability": _policy("reliability", reliability), "durability": _policy("durability", durability),
+        "deadline": _duration(deadline, "deadline"), "lifespan": _duration(lifespan, "lifespan"),
+        "liveliness": _policy("liveliness", liveliness),
+        "liveliness_lease_duration": _duration(liveliness_lease_duration, "liveliness_lease_duration"),
+        "avoid_ros_namespace_conventions": bool(avoid_ros_namespace_conventions),
+    }
+
+
+def _qos_list(qos: Any) -> list[dict[str, Any]]:
+    """None | dict | rclpy QoSProfile / TopicEndpointInfo | list of those -> list of profiles."""
+    if qos is None:
+        return [qos_profile()]
+    if isinstance(qos, (list, tuple)):
+        return [p for q in qos for p in _qos_list(q)]
+    if isinstance(qos, Mapping):
+        try:
+            return [qos_profile(**qos)]
+        except TypeError as exc:
+            raise DomainError(f"bad QoS profile {dict(qos)!r}: {exc}") from None
+    qos = getattr(qos, "qos_profile", qos)  # rclpy TopicEndpointInfo
+    try:
+        return [qos_profile(**{f: getattr(qos, f) for f in (
+            "history", "depth", "reliability", "durability", "deadline", "lifespan", "liveliness",
+            "liveliness_lease_duration", "avoid_ros_namespace_conventions")})]
+    except AttributeError:
+        raise DomainError(f"qos must be None, a dict, an rclpy QoSProfile or a list; got {qos!r}") from None
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, (set, frozenset)):
+        return sorted(obj)
+    if isinstance(obj, enum.Enum):
+        return obj.value
+    if dataclasses.is_dataclass(obj) and not isinstance(obj, type):
+        return dataclasses.asdict(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serializable")
+
+
+def _encode_config(config: Mapping[str, Any] | None) -> dict[str, str]:
+    if config is None:
+        return {}
+    if not isinstance(config, Mapping):
+        raise DomainError(f"config must be a mapping, got {type(config).__name__}")
+    out = {}
+    for key, value in config.items():
+        if not isinstance(key, str) or not key:
+            raise DomainError(f"config keys must be non-empty strings, got {key!r}")
+        try:
+            out[key] = json.dumps(value, default=_json_default, sort_keys=True)
+        except (TypeError, ValueError) as exc:
+            raise DomainError(f"config[{key!r}] cannot be stored as JSON: {exc}") from None
+    return out
+
+
+def _record_bytes(record: Any) -> bytes:
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
+
+
+def _yaml(data: Any) -> str:
+    return yaml.safe_dump(data, sort_keys=False, default_flow_style=False)
+
+
+# --------------------------------------------------------------------------- writer
+@dataclasses.dataclass
+class _Topic:
+    id: int
+    name: str
+    msgtype: str
+    qos: list[dict[str, Any]]
+    type_hash: str
+    count: int = 0
+
+
+def _prepare_dir(path: Path, overwrite: bool) -> None:
+    if path.exists() or path.is_symlink():
+        if not overwrite:
+            raise BagError(f"{path} exists already, not overwriting")
+        if not path.is_dir():
+            raise BagError(f"{path} exists and is not a bag directory, not overwriting")
+        foreign = [p.name for p in path.iterdir()
+                   if not (p.name.startswith("metadata.yaml") or p.suffix == ".mcap")]
+        if foreign:
+            raise BagError(f"{path} does not look like a bag (contains {sorted(foreign)[:3]}), not deleting it")
+        shutil.rmtree(path)
+    try:
+        path.mkdir(parents=True)
+    except FileExistsError:
+        raise BagError(f"{path} exists already, not overwriting") from None
+
+
+class BagWriter:
+    """Writes one rosbag2-style MCAP bag directory.
+
+    Parameters
+    ----------
+    path : bag directory to create (``<path>/<name>_0.mcap`` + ``metadata.yaml``)
+    config : run configuration stored in the bag (any JSON-able mapping; numpy
+        arrays, dataclasses, paths are converted), read back by :func:`read_config`
+    overwrite : replace an existing bag directory (refused for other directories)
+    chunk_size : uncompressed bytes per chunk; a SIGKILL loses at most one chunk
+    compression : ``"zstd"`` (default), ``"lz4"`` or ``""``
+
+    ``close()`` is idempotent and safe in ``finally`` blocks and from signal
+    handlers; the context manager closes on any exit, exceptions included.
+    Thread-safe (one lock); writes after ``close()`` raise BagError.
+    """
+
+    def __init__(self, path: str | os.PathLike[str], *, config: Mapping[str, Any] | None = None,
+                 overwrite: bool = False, chunk_size: int = 1 << 20, compression: str | None = "zstd") -> None:
+        self._fd = -1
+        self._closed = True
+        if not isinstance(chunk_size, int) or chunk_size <= 0:
+            raise DomainError(f"chunk_size must be a positive int (bytes), got {chunk_size!r}")
+        compression = (compression or "").lower()
+        if compression == "none":
+            compression = ""
+        if compression == "zstd":
+            import zstandard
+            self._compress = zstandard.ZstdCompressor().compress
+        elif compression == "lz4":
+            import lz4.frame
+            self._compress = lz4.frame.compress
+        elif compression == "":
+            self._compress = bytes
+        else:
+            raise DomainError(f"compression must be 'zstd', 'lz4' or '', got {compression!r}")
+        self._compression = compression
+        self._config = _encode_config(config)
+        self.path = Path(path)
+        _prepare_dir(self.path, overwrite)
+        self.mcap_path = self.path / f"{self.path.name}_0.mcap"
+        self._fd = os.open(self.mcap_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o644)
+        self._closed = False
+        self._lock = threading.RLock()
+        self._chunk_size = chunk_size
+        self._pos = 0
+        self._ids: dict[str, int] = {}           # topic -> channel id (hot path); emptied on close
+        self._topics: dict[str, _Topic] = {}
+        self._schemas: dict[str, Schema] = {}    # msgtype -> schema
+        self._channels: list[Channel] = []
+        self._chunk = bytearray()
+        self._idx: list[tuple[int, int, int, int]] = []   # (channel, log time, offset, end) per message
+        self._chunk_indexes: list[ChunkIndex] = []
+        self._metadata_indexes: list[MetadataIndex] = []
+        self._start: int | None = None
+        self._end = 0
+        self._emit(_MAGIC + _record_bytes(Header(profile="ros2", library=f"dar_aifo/{_version()}")))
+        self.add_metadata(CONFIG_RECORD, self._config)
+
+    # ------------------------------------------------------------------ setup
+    def _emit(self, data: bytes | memoryview) -> None:
+        view = memoryview(data)
+        try:
+            while view:
+                view = view[os.write(self._fd, view):]
+        except OSError as exc:
+            raise BagError(f"writing {self.mcap_path}: {exc}") from exc
+        self._pos += len(data)
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise BagError(f"bag {self.path} is closed")
+
+    def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
+        """Write an MCAP metadata record (string keys and values) at once."""
+        with self._lock:
+            self._check_open()
+            if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
+                raise DomainError(f"metadata {name!r} must map str to str")
+            raw = _record_bytes(Metadata(name=name, metadata=dict(data)))
+            self._metadata_indexes.append(MetadataIndex(offset=self._pos, length=len(raw), name=name))
+            self._emit(raw)
+
+    def add_topic(self, name: str, msgtype: str, qos: Any = None, *, msgdef: str | None = None,
+                  type_hash: str | None = None, msgdef_encoding: str = "ros2msg") -> None:
+        """Declare a topic (MCAP schema + channel).
+
+        ``msgtype`` is ``pkg/msg/Type``; its definition comes from the rosbags
+        Jazzy typestore unless ``msgdef`` (ros2msg text) is given.  ``qos``:
+        None (reliable, volatile, keep_last 10), a dict of :func:`qos_profile`
+        arguments, an rclpy QoSProfile / TopicEndpointInfo, or a list of them
+        (one per publisher).
+        """
+        with self._lock:
+            self._check_open()
+            if not isinstance(name, str) or not name:
+                raise DomainError(f"topic name must be a non-empty string, got {name!r}")
+            if name in self._topics:
+                raise DomainError(f"topic {name!r} was added already")
+            parts = msgtype.split("/") if isinstance(msgtype, str) else []
+            if len(parts) != 3 or not all(parts):
+                raise DomainError(f"msgtype must look like 'pkg/msg/Type', got {msgtype!r}")
+            if msgdef is None:
+                msgdef, digest = msgdefs.msgdef(msgtype)
+                type_hash = type_hash or digest
+            profiles = _qos_list(qos)
+            schema = self._schemas.get(msgtype)
+            if schema is None:
+                schema = Schema(id=len(self._schemas) + 1, name=msgtype, encoding=msgdef_encoding,
+                                data=msgdef.encode())
+                self._schemas[msgtype] = schema
+                self._emit(_record_bytes(schema))
+            elif schema.data != msgdef.encode():
+                raise DomainError(f"msgtype {msgtype} added again with a different definition")
+            channel = Channel(id=len(self._channels) + 1, topic=name, message_encoding="cdr", schema_id=schema.id,
+                              metadata={"offered_qos_profiles": _yaml(profiles), "topic_type_hash": type_hash or ""})
+            self._emit(_record_bytes(channel))
+            self._channels.append(channel)
+            self._topics[name] = _Topic(channel.id, name, msgtype, profiles, type_hash or "")
+            self._ids[name] = channel.id
+
+    # ------------------------------------------------------------------ hot path
+    def write(self, topic: str, data: bytes | bytearray | memoryview, log_time_ns: int,
+              publish_time_ns: int | None = None) -> None:
+        """Append one serialized (CDR) message; ``data`` is written unchanged."""
+        with self._lock:
+            cid = self._ids.get(topic)
+            if cid is None:
+                self._check_open()
+                raise DomainError(f"topic {topic!r} was not added (add_topic first); known: {sorted(self._ids)}")
+            idx = self._idx
+            buf = self._chunk
+            off = idx[-1][3] if idx else 0
+            if len(buf) != off:      # an exception tore the previous write: drop its bytes
+                del buf[off:]
+            try:
+                head = _MSG.pack(5, 22 + len(data), cid, 0, log_time_ns,
+                                 log_time_ns if publish_time_ns is None else publish_time_ns)
+            except struct.error:
+                raise DomainError(f"log/publish times must be ints in [0, 2**64) ns, got {log_time_ns!r}, "
+                                  f"{publish_time_ns!r}") from None
+            buf += head
+            buf += data
+            idx.append((cid, log_time_ns, off, len(buf)))   # the commit point
+            if len(buf) >= self._chunk_size:
+                self._flush_chunk()
+
+    def write_message(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
+        """Serialize and append a rosbags message (``msgdefs`` builders) or an rclpy message."""
+        top = self._topics.get(topic)
+        if top is None:
+            self._check_open()
+            raise DomainError(f"topic {topic!r} was not added (add_topic first)")
+        msgtype = getattr(msg, "__msgtype__", None)
+        if msgtype is not None:
+            data = msgdefs.serialize(msg)
+        else:  # an rclpy message; serialize_message over-allocates, so trim
+            from rclpy.serialization import serialize_message
+            mod = type(msg).__module__.split(".")
+            msgtype = f"{mod[0]}/msg/{type(msg).__name__}"
+            data = msgdefs.trim_cdr(serialize_message(msg), msgtype)
+        if msgtype != top.msgtype:
+            raise DomainError(f"topic {topic!r} carries {top.msgtype}, got a {msgtype}")
+        self.write(topic, data, log_time_ns, publish_time_ns)
+
+    def _flush_chunk(self) -> None:
+        idx = self._idx
+        if not idx:
+            self._chunk.clear()
+            return
+        with _signals_blocked():
+            data = bytes(memoryview(self._chunk)[:idx[-1][3]])
+            cids, times, offsets, _ = zip(*idx)
+            t0, t1 = min(times), max(times)
+            c = np.array(cids, dtype=np.uint16)
+            pairs = np.empty((len(idx), 2), dtype="<u8")
+            pairs[:, 0] = times
+            pairs[:, 1] = offsets
+            chunk = _record_bytes(Chunk(compression=self._compression, data=self._compress(data),
+                                        message_start_time=t0, message_end_time=t1,
+                                        uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
+            start = self._pos
+            parts = [chunk]
+            index_offsets: dict[int, int] = {}
+            counts: dict[int, int] = {}
+            pos = start + len(chunk)
+            for cid in np.unique(c).tolist():
+                sel = pairs[c == cid]
+                rec = _MSG_INDEX.pack(7, 6 + sel.nbytes, cid, sel.nbytes) + sel.tobytes()
+                index_offsets[cid] = pos
+                counts[cid] = len(sel)
+                pos += len(rec)
+                parts.append(rec)
+            self._emit(b"".join(parts))
+            self._chunk_indexes.append(ChunkIndex(
+                message_start_time=t0, message_end_time=t1, chunk_start_offset=start, chunk_length=len(chunk),
+                message_index_offsets=index_offsets, message_index_length=pos - start - len(chunk),
+                compression=self._compression, compressed_size=len(chunk) - 49 - len(self._compression),
+                uncompressed_size=len(data)))
+            by_id = {t.id: t for t in self._topics.values()}
+            for cid, n in counts.items():
+                by_id[cid].count += n
+            self._start = t0 if self._start is None else min(self._start, t0)
+            self._end = max(self._end, t1)
+            self._chunk = bytearray()
+            self._idx = []
+
+    # ------------------------------------------------------------------ close
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    @property
+    def message_count(self) -> int:
+        """Messages written so far (including the open chunk)."""
+        with self._lock:
+            return sum(t.count for t in self._topics.values()) + len(self._idx)
+
+    def bag_metadata(self) -> dict[str, Any]:
+        """The rosbag2 BagMetadata (metadata.yaml without its wrapper) as of the last flushed chunk."""
+        start = self._start or 0
+        duration = self._end - start if self._start is not None else 0
+        total = sum(t.count for t in self._topics.values())
+        name = self.mcap_path.name
+        return {
+            "version": 9, "storage_identifier": "mcap", "duration": {"nanoseconds": duration},
+            "starting_time": {"nanoseconds_since_epoch": start}, "message_count": total,
+            "topics_with_message_count": [
+                {"topic_metadata": {"name": t.name, "type": t.msgtype, "serialization_format": "cdr",
+                                    "offered_qos_profiles": t.qos, "type_description_hash": t.type_hash},
+                 "message_count": t.count} for t in self._topics.values()],
+            "compression_format": "", "compression_mode": "", "relative_file_paths": [name],
+            "files": [{"path": name, "starting_time": {"nanoseconds_since_epoch": start},
+                       "duration": {"nanoseconds": duration}, "message_count": total}],
+            "custom_data": {CUSTOM_DATA_PREFIX + k: v for k, v in self._config.items()} or None,
+            "ros_distro": "jazzy",
+        }
+
+    def close(self) -> None:
+        """Finish the open chunk, write summary, footer and metadata.yaml. Idempotent."""
+        with self._lock:
+            if self._closed:
+                return
+            with _signals_blocked():
+                try:
+                    self._flush_chunk()
+                    self.add_metadata("rosbag2", {"serialized_metadata": _yaml(self.bag_metadata())})
+                    self._emit(_record_bytes(DataEnd(data_section_crc=0)))
+                    self._emit_summary()
+                    os.fsync(self._fd)
+                finally:
+                    self._closed = True
+                    self._ids = {}
+                    os.close(self._fd)
+                meta = self.path / "metadata.yaml"
+                tmp = meta.with_name("metadata.yaml.tmp")
+                tmp.write_text(_yaml({"rosbag2_bagfile_information": self.bag_metadata()}), encoding="utf-8")
+                os.replace(tmp, meta)
+
+    def _emit_summary(self) -> None:
+        start = self._pos
+        stats = Statistics(
+            message_count=sum(t.count for t in self._topics.values()), schema_count=len(self._schemas),
+            channel_count=len(self._channels), attachment_count=0, metadata_count=len(self._metadata_indexes),
+            chunk_count=len(self._chunk_indexes), message_start_time=self._start or 0, message_end_time=self._end,
+            channel_message_counts={t.id: t.count for t in self._topics.values()})
+        groups = [(0x03, list(self._schemas.values())), (0x04, self._channels), (0x0B, [stats]),
+                  (0x08, self._chunk_indexes), (0x0D, self._metadata_indexes)]
+        body = bytearray()
+        offsets = []
+        for opcode, records in groups:
+            if records:
+                group_start = len(body)
+                for r in records:
+                    body += _record_bytes(r)
+                offsets.append(SummaryOffset(group_opcode=opcode, group_start=start + group_start,
+                                             group_length=len(body) - group_start))
+        offset_start = start + len(body)
+        for o in offsets:
+            body += _record_bytes(o)
+        crc = zlib.crc32(_REC.pack(0x02, 20) + struct.pack("<QQ", start, offset_start), zlib.crc32(body))
+        footer = _record_bytes(Footer(summary_start=start, summary_offset_start=offset_start, summary_crc=crc))
+        self._emit(bytes(body) + footer + _MAGIC)
+
+    def __enter__(self) -> BagWriter:
+        return self
+
+    def __exit__(self, *exc: Any) -> None:
+        self.close()
+
+    def __del__(self) -> None:
+        if not self._closed and self._fd >= 0:
+            warnings.warn(f"BagWriter({self.path}) was not closed; the file has no footer", ResourceWarning,
+                          stacklevel=1)
+            with contextlib.suppress(OSError):
+                os.close(self._fd)
+
+
+def _version() -> str:
+    try:
+        from importlib.metadata import version
+        return version("dar_aifo")
+    except Exception:  # noqa: BLE001 - not installed: a source checkout
+        return "0+unknown"
+
+
+def bench_writer(n: int = 100_000, *, topics: int = 5, directory: str | os.PathLike[str] | None = None) -> float:
+    """Messages per second through BagWriter.write (172-byte JointStates, ``topics`` channels, close included)."""
+    enc = msgdefs.JointStateEncoder(["q1", "q2", "q3", "q4"])
+    data = enc.encode(0, np.zeros(4), np.zeros(4), np.zeros(4))
+    names = [f"/dar/bench_{i}" for i in range(topics)]
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        bag = BagWriter(Path(tmp) / "bench")
+        for name in names:
+            bag.add_topic(name, msgdefs.JOINT_STATE)
+        t0 = time.perf_counter()
+        write = bag.write
+        for i in range(n):
+            write(names[i % topics], data, 1_000_000 * i)
+        bag.close()
+        return n / (time.perf_counter() - t0)
+
+
+# --------------------------------------------------------------------------- reading
+def mcap_files(path: str | os.PathLike[str]) -> list[Path]:
+    """The .mcap files of a bag directory (metadata.yaml order, else sorted) or of a bare .mcap path."""
+    path = Path(path)
+    if path.is_file():
+        return [path]
+    if not path.is_dir():
+        raise BagError(f"{path} does not exist")
+    meta = path / "metadata.yaml"
+    if meta.is_file():
+        try:
+            info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+            names = list(info["relative_file_paths"])
+        except (yaml.YAMLError, KeyError, TypeError) as exc:
+            raise BagError(f"{meta} is not rosbag2 metadata: {exc}") from None
+        if info.get("storage_identifier") != "mcap" or info.get("compression_mode"):
+            raise BagError(f"{path}: only uncompressed-file mcap bags are supported")
+        files = [path / n for n in names]
+        missing = [str(f) for f in files if not f.is_file()]
+        if missing:
+            raise BagError(f"{path}: files listed in metadata.yaml are missing: {missing}")
+        return files
+    files = sorted(path.glob("*.mcap"))
+    if not files:
+        raise BagError(f"{path} holds no .mcap file")
+    return files
+
+
+class Scan:
+    """One linear pass over an MCAP file, complete or truncated.
+
+    ``batches()`` yields lists of ``(channel_id, log_time, publish_time, data)``
+    (one list per chunk, in file order); meanwhile ``schemas``, ``channels``
+    and ``metadata`` fill as their records are met (always before the messages
+    that use them).  Afterwards ``complete`` says whether the footer was read,
+    ``good_bytes`` where the last intact record ended, ``error`` why reading
+    stopped early and ``corrupt_chunks`` how many chunks failed their CRC or
+    decompression.
+    """
+
+    def __init__(self, path: str | os.PathLike[str]) -> None:
+        self.path = Path(path)
+        self.schemas: dict[int, Schema] = {}
+        self.channels: dict[int, Channel] = {}
+        self.metadata: list[Metadata] = []
+        self.complete = False
+        self.good_bytes = 0
+        self.error: str | None = None
+        self.corrupt_chunks = 0
+        self.size = self.path.stat().st_size
+
+    def records(self) -> Iterator[Any]:
+        """Top-level records (chunks not opened), stopping quietly at a truncated tail."""
+        with open(self.path, "rb") as f:
+            if f.read(8) != _MAGIC:
+                raise BagError(f"{self.path} is not an MCAP file")
+            f.seek(0)
+            it = iter(StreamReader(f, emit_chunks=True).records)
+            while True:
+                try:
+                    rec = next(it)
+                except StopIteration:
+                    break
+                except (McapError, struct.error, ValueError, UnicodeDecodeError) as exc:
+                    self.error = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+                    break
+                self.good_bytes = f.tell()
+                if isinstance(rec, Schema):
+                    self.schemas[rec.id] = rec
+                elif isinstance(rec, Channel):
+                    self.channels[rec.id] = rec
+                elif isinstance(rec, Metadata):
+                    self.metadata.append(rec)
+                elif isinstance(rec, Footer):
+                    self.complete = True
+                yield rec
+
+    def batches(self) -> Iterator[list[tuple[int, int, int, memoryview]]]:
+        for rec in self.records():
+            if isinstance(rec, Chunk):
+                try:
+                    batch = self._open_chunk(rec)
+                except (ValueError, struct.error, RuntimeError, McapError) as exc:
+                    self.corrupt_chunks += 1
+                    self.error = f"corrupt chunk: {exc}"
+                    continue
+                if batch:
+                    yield batch
+            elif isinstance(rec, Message):
+                yield [(rec.channel_id, rec.log_time, rec.publish_time, memoryview(rec.data))]
+
+    def _open_chunk(self, chunk: Chunk) -> list[tuple[int, int, int, memoryview]]:
+        if chunk.compression == "zstd":
+            import zstandard
+            data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+        elif chunk.compression == "lz4":
+            import lz4.frame
+            data = lz4.frame.decompress(chunk.data)
+        elif chunk.compression == "":
+            data = chunk.data
+        else:
+            raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
+        if len(data) != chunk.uncompressed_size or (chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc):
+            raise ValueError("size or CRC mismatch")
+        out = []
+        view = memoryview(data)
+        pos, end = 0, len(data)
+        unpack_msg, unpack_rec = _MSG.unpack_from, _REC.unpack_from
+        while pos < end:
+            if data[pos] == 5:
+                _, length, cid, _, log, pub = unpack_msg(data, pos)
+                out.append((cid, log, pub, view[pos + 31:pos + 9 + length]))
+            else:
+                opcode, length = unpack_rec(data, pos)
+                if opcode in (3, 4):
+                    stream = ReadDataStream(BytesIO(data[pos + 9:pos + 9 + length]))
+                    rec = (Schema if opcode == 3 else Channel).read(stream)
+                    (self.schemas if opcode == 3 else self.channels)[rec.id] = rec
+            pos += 9 + length
+        if pos != end:
+            raise ValueError("chunk records overrun the chunk")
+        return out
+
+
+def _warn_truncated(scan: Scan) -> None:
+    warnings.warn(TruncatedBagWarning(
+        f"{scan.path}: no MCAP footer (the writer was killed or is still writing); read the complete chunks "
+        f"only, {scan.size - scan.good_bytes} trailing bytes ignored ({scan.error or 'clean end'}); "
+        f"`dar-bag-recover` rewrites it as a valid bag"), stacklevel=3)
+
+
+class _Decoder:
+    """Deserializes with types registered from the bag's own schemas (rosbags)."""
+
+    def __init__(self) -> None:
+        from rosbags.typesys import Stores, get_typestore
+        self._store = get_typestore(Stores.EMPTY)
+        self._stores: dict[int, Any] = {}
+
+    def store_for(self, schema: Schema | None) -> Any:
+        if schema is None or schema.encoding != "ros2msg" or not schema.data:
+            return msgdefs.typestore()
+        store = self._stores.get(schema.id)
+        if store is None:
+            from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+            from rosbags.typesys.base import TypesysError
+            typs = get_types_from_msg(schema.data.decode(), schema.name)
+            try:
+                self._store.register(typs)
+                store = self._store
+            except TypesysError:  # conflicting definitions in one bag: give this schema its own store
+                store = get_typestore(Stores.EMPTY)
+                store.register(typs)
+            self._stores[schema.id] = store
+        return store
+
+
+def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = None, *,
+                  raw: bool = False) -> Iterator[tuple[str, str, int, Any]]:
+    """``(topic, msgtype, log_time_ns, message)`` for every message, in file order.
+
+    File order is log-time order for bags written with non-decreasing log
+    times (all BagWriter users here).  ``message`` is a rosbags message object,
+    or the CDR bytes with ``raw=True`` (e.g. for ``Publisher.publish``).  A
+    truncated file is read as far as its complete chunks go, with a
+    :class:`TruncatedBagWarning`.
+    """
+    wanted = None if topics is None else set(topics)
+    decoder = None if raw else _Decoder()
+    for file in mcap_files(path):
+        scan = Scan(file)
+        cache: dict[int, tuple[str, str, Any] | None] = {}
+        for batch in scan.batches():
+            for cid, log, _, data in batch:
+                info = cache.get(cid, False)
+                if info is False:
+                    ch = scan.channels.get(cid)
+                    schema = scan.schemas.get(ch.schema_id) if ch else None
+                    info = None if ch is None or (wanted is not None and ch.topic not in wanted) else (
+                        ch.topic, schema.name if schema else "", None if raw else decoder.store_for(schema))
+                    cache[cid] = info
+                if info is None:
+                    continue
+                topic, msgtype, store = info
+                yield topic, msgtype, log, bytes(data) if raw else msgdefs.deserialize(data, msgtype, store)
+        if not scan.complete:
+            _warn_truncated(scan)
+
+
+def read_config(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The run configuration stored by ``BagWriter(config=...)`` ({} if the bag has none)."""
+    files = mcap_files(path)
+    scan = Scan(files[0])
+    for rec in scan.records():
+        if isinstance(rec, Metadata) and rec.name == CONFIG_RECORD:
+            return {k: json.loads(v) for k, v in rec.metadata.items()}
+    meta = Path(path) / "metadata.yaml"
+    if meta.is_file():
+        custom = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"].get("custom_data")
+        return {k[len(CUSTOM_DATA_PREFIX):]: json.loads(v) for k, v in (custom or {}).items()
+                if k.startswith(CUSTOM_DATA_PREFIX)}
+    return {}
+
+
+# --------------------------------------------------------------------------- numpy fast path
+@dataclasses.dataclass(frozen=True)
+class TopicArrays:
+    """One topic as arrays, rows in log-time order.
+
+    ``stamp`` is header.stamp (JointState), clock (Clock) or the log time
+    (Float64MultiArray, which has no header).  ``fields``: JointState
+    ``position``, ``velocity``, ``effort`` of shape (N, n); Float64MultiArray
+    ``data`` of shape (N, *dim sizes) (or (N, k) when the layout does not
+    cover the data).  ``names``: JointState joint names; ``labels``:
+    Float64MultiArray dimension labels (see :func:`msgdefs.parse_dim_label`).
+    """
+
+    topic: str
+    msgtype: str
+    log_time: np.ndarray
+    stamp: np.ndarray
+    fields: Mapping[str, np.ndarray]
+    names: tuple[str, ...] = ()
+    labels: tuple[str, ...] = ()
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self.fields[key]
+
+    def __len__(self) -> int:
+        return len(self.log_time)
+
+    @property
+    def axes(self) -> tuple[tuple[str, tuple[str, ...] | None], ...]:
+        return tuple(msgdefs.parse_dim_label(lb) for lb in self.labels)
+
+
+ARRAY_TYPES = (msgdefs.JOINT_STATE, msgdefs.FLOAT64_MULTI_ARRAY, msgdefs.CLOCK)
+
+
+def _keep_index(keep: Sequence[tuple[int, int]]) -> np.ndarray:
+    return np.concatenate([np.arange(a, b) for a, b in keep]) if keep else np.zeros(0, dtype=np.intp)
+
+
+def _stamps(m: np.ndarray, e: str) -> np.ndarray:
+    sec = m[:, 4:8].copy().view(e + "i4")[:, 0].astype(np.int64)
+    return sec * 1_000_000_000 + m[:, 8:12].copy().view(e + "u4")[:, 0]
+
+
+def _columns(m: np.ndarray, e: str, off: int, n: int) -> np.ndarray:
+    return m[:, off:off + 8 * n].copy().view(e + "f8").astype(np.float64)
+
+
+def _decode_batch(msgtype: str, payloads: list[memoryview]) -> tuple[Any, dict[str, np.ndarray], np.ndarray]:
+    """(layout key, fields, stamps) of messages that share one layout; else per-message decoding."""
+    first = payloads[0]
+    parse = {msgdefs.JOINT_STATE: msgdefs.parse_joint_state, msgdefs.FLOAT64_MULTI_ARRAY: msgdefs.parse_multiarray,
+             msgdefs.CLOCK: None}[msgtype]
+    lay = parse(first) if parse else None
+    uniform = all(len(p) == len(first) for p in payloads)
+    if uniform:
+        m = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), len(first))
+        if lay is not None:
+            keep = _keep_index(lay.keep)
+            uniform = bool((m[:, keep] == m[0, keep]).all())
+    if not uniform:
+        parts = [_decode_batch(msgtype, [p]) for p in payloads]
+        keys = {k for k, _, _ in parts}
+        if len(keys) > 1:
+            raise DomainError(f"{msgtype} layout changes within the topic ({sorted(map(str, keys))[:2]}); "
+                              f"use read_messages")
+        fields = {f: np.concatenate([p[1][f] for p in parts]) for f in parts[0][1]}
+        return parts[0][0], fields, np.concatenate([p[2] for p in parts])
+    e = "<" if first[1] else ">"
+    if msgtype == msgdefs.CLOCK:
+        return None, {}, _stamps(m, e)
+    if msgtype == msgdefs.JOINT_STATE:
+        fields = {f: _columns(m, e, off, n) for f, (off, n) in zip(("position", "velocity", "effort"), lay.arrays)}
+        return lay.names, fields, _stamps(m, e)
+    data = _columns(m, e, *lay.data)
+    if int(np.prod(lay.sizes)) == lay.data[1] and lay.sizes:
+        data = data.reshape(len(payloads), *lay.sizes)
+    return lay.labels, {"data": data}, np.zeros(0, dtype=np.int64)
+
+
+def read_topic_arrays(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> dict[str, TopicArrays]:
+    """Topics of type JointState, Float64MultiArray and Clock as numpy arrays (vectorized CDR decoding).
+
+    ``topics=None`` takes every topic of those types.  Raises DomainError for a
+    requested topic that is missing or of another type, or whose layout
+    (joint names, array lengths, dim labels) changes mid-recording.
+    """
+    wanted = None if topics is None else list(dict.fromkeys(topics))
+    got: dict[str, dict[str, Any]] = {}
+    for file in mcap_files(path):
+        scan = Scan(file)
+        for batch in scan.batches():
+            groups: dict[int, tuple[list[int], list[memoryview]]] = {}
+            for cid, log, _, data in batch:
+                g = groups.get(cid)
+                if g is None:
+                    g = groups[cid] = ([], [])
+                g[0].append(log)
+                g[1].append(data)
+            for cid, (logs, payloads) in groups.items():
+                ch = scan.channels.get(cid)
+                schema = scan.schemas.get(ch.schema_id) if ch else None
+                if ch is None or schema is None or (wanted is not None and ch.topic not in wanted):
+                    continue
+                acc = got.setdefault(ch.topic, {"msgtype": schema.name, "key": None, "parts": []})
+                if schema.name not in ARRAY_TYPES:
+                    continue
+                key, fields, stamps = _decode_batch(schema.name, payloads)
+                if acc["parts"] and key != acc["key"]:
+                    raise DomainError(f"topic {ch.topic}: layout changes from {acc['key']} to {key}; use read_messages")
+                acc["key"] = key
+                acc["parts"].append((np.array(logs, dtype=np.int64), stamps, fields))
+        for ch in scan.channels.values():
+            schema = scan.schemas.get(ch.schema_id)
+            if schema is not None and (wanted is None or ch.topic in wanted):
+                got.setdefault(ch.topic, {"msgtype": schema.name, "key": None, "parts": []})
+        if not scan.complete:
+            _warn_truncated(scan)
+    for topic in wanted or []:
+        if topic not in got:
+            raise DomainError(f"topic {topic!r} is not in {path}; topics: {sorted(got)}")
+        if got[topic]["msgtype"] not in ARRAY_TYPES:
+            raise DomainError(f"topic {topic!r} is a {got[topic]['msgtype']}; arrays only for {ARRAY_TYPES}")
+    return {topic: _assemble(topic, acc) for topic, acc in got.items() if acc["msgtype"] in ARRAY_TYPES}
+
+
+def _assemble(topic: str, acc: dict[str, Any]) -> TopicArrays:
+    msgtype, parts, key = acc["msgtype"], acc["parts"], acc["key"]
+    if parts:
+        log = np.concatenate([p[0] for p in parts])
+        stamp = np.concatenate([p[1] for p in parts]) if len(parts[0][1]) or not parts[0][2] else log
+        fields = {f: np.concatenate([p[2][f] for p in parts]) for f in parts[0][2]}
+    else:
+        log = stamp = np.zeros(0, dtype=np.int64)
+        fields = {f: np.zeros((0, 0)) for f in
+                  {msgdefs.JOINT_STATE: ("position", "velocity", "effort"),
+                   msgdefs.FLOAT64_MULTI_ARRAY: ("data",)}.get(msgtype, ())}
+    if msgtype == msgdefs.FLOAT64_MULTI_ARRAY:
+        stamp = log
+    if len(log) > 1 and np.any(np.diff(log) < 0):
+        order = np.argsort(log, kind="stable")
+        log, stamp = log[order], stamp[order]
+        fields = {f: v[order] for f, v in fields.items()}
+    return TopicArrays(topic, msgtype, log, stamp, fields,
+                       names=tuple(key or ()) if msgtype == msgdefs.JOINT_STATE else (),
+                       labels=tuple(key or ()) if msgtype == msgdefs.FLOAT64_MULTI_ARRAY else ())

@@ -1,0 +1,84 @@
+"""``dar-sim``: run one simulation of the paper's scenario and print its metrics.
+
+With no options: scheme 2 adaptive, alpha = 0.95, the paper's faults, the
+whole path.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+from dar_control.controllers import CONTROLLERS, DEFAULT_CONTROLLER
+from dar_control.errors import DarError
+from dar_control.adaptation import READINGS
+
+from .scenario import RunOptions, build_scenario
+from .sensor import SensorConfig
+
+MODES = ("offline",)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="dar-sim", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--mode", choices=MODES, default="offline",
+                   help="offline: plain loop over the core objects, no ROS (default: %(default)s)")
+    p.add_argument("--controller", choices=CONTROLLERS, default=DEFAULT_CONTROLLER,
+                   help="scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive (default: %(default)s)")
+    p.add_argument("--alpha", type=float, default=None, help="fractional order of the surface, (0, 1) (default: 0.95)")
+    p.add_argument("--adaptation", choices=[r for r in READINGS if r != "none"], default=None,
+                   help="reading of the adaptation law (54) (default: derivative)")
+    p.add_argument("--faults", default="paper", metavar="{paper,none,FILE}",
+                   help="actuator faults: the paper's (eq. 63-64), none, or a YAML file (default: %(default)s)")
+    p.add_argument("--kappa", type=float, default=None, help="scale of the paper's phi1 [N m] (default: 0.01)")
+    p.add_argument("--duration", type=float, default=None, help="simulated time [s] (default: the whole path)")
+    p.add_argument("--params", default=None, metavar="FILE", help="YAML merged over config/paper.yaml")
+    p.add_argument("--arc-angle", type=float, default=None, metavar="DEG", help="phase-2 arc angle [deg] (default: 45)")
+    p.add_argument("--seed", type=int, default=0, help="random seed (sensor noise) (default: %(default)s)")
+    p.add_argument("--encoder", action="store_true",
+                   help="measure through 4096-count encoders with the rig's low-pass filter")
+    p.add_argument("--metrics-json", default=None, metavar="PATH", help="write the metrics as JSON")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    return p
+
+
+def options_from_args(a: argparse.Namespace) -> RunOptions:
+    sensor = SensorConfig(counts_per_rev=4096, cutoff_hz=100.0, ideal_velocity=False) if a.encoder else SensorConfig()
+    return RunOptions(controller=a.controller, alpha=a.alpha, faults=a.faults, kappa=a.kappa,
+                      duration=a.duration, params=a.params, seed=a.seed, adaptation=a.adaptation,
+                      arc_angle_deg=a.arc_angle, sensor=sensor)
+
+
+def main(argv: list[str] | None = None) -> int:
+    a = build_parser().parse_args(argv)
+    from dar_control.analysis.metrics import run_metrics
+    from dar_control.analysis.table import format_text
+
+    from .offline import run_offline
+
+    try:
+        scn = build_scenario(options_from_args(a))
+        res = run_offline(scn, progress=not a.no_progress and sys.stderr.isatty())
+    except DarError as exc:
+        print(f"dar-sim: error: {exc}", file=sys.stderr)
+        return 2
+    metrics = run_metrics(res.run)
+    metrics.update(sim_time_s=scn.duration, wall_time_s=res.wall_time_s, steps=res.steps,
+                   real_time_factor=scn.duration / res.wall_time_s if res.wall_time_s > 0 else math.inf,
+                   config=scn.describe())
+    print(format_text(metrics, title=f"{scn.controller_config.name}, alpha = {scn.controller_config.alpha}, "
+                                     f"faults = {a.faults}"))
+    print(f"\n{res.steps} steps, {scn.duration:.2f} s simulated in {res.wall_time_s:.2f} s wall "
+          f"(real-time factor {metrics['real_time_factor']:.0f})")
+    if a.metrics_json:
+        Path(a.metrics_json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.metrics_json).write_text(json.dumps(metrics, indent=2, allow_nan=False))
+        print(f"metrics written to {a.metrics_json}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

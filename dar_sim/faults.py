@@ -1,0 +1,174 @@
+"""Actuator faults, eq. 12 and 16 of Tuan & Ha (2024), and a small fault library.
+
+A fault on motor i adds eta_i(t) * phi_i to the commanded torque::
+
+    T_applied,i = T_i + eta_i(t - t_f) phi_i(q, q_dot, T)            (eq. 12)
+    eta_i = 0 for t < t_f,  1 - exp(-a_i (t - t_f)) for t >= t_f      (eq. 16)
+
+``a_i`` is the evolution rate: small for an incipient fault, large for an
+abrupt one (``rate = inf`` is a step). The kinds:
+
+``paper_phi1``
+    eq. 63, phi = kappa (15 sin(q1 q2) + 2 cos(q1_dot q2) + 8 cos(q1_dot q2_dot)).
+    The paper's scale 1e3 belongs to another unit system; kappa [N m] is a
+    parameter (0.01 by default, 1 a stress case).
+``loss_of_effectiveness``
+    phi = -loss * T_i (eq. 64 with loss = 0.8: the motor keeps 20 %).
+``bias``
+    phi = bias [N m], a constant offset.
+``stuck``
+    the motor holds the torque it had at the onset: phi = T_stuck - T_i
+    (with an infinite rate the applied torque freezes at once).
+
+The injector works on sampled signals (zero-order hold), like the fault
+injector node between the controller and the plant or the myRIO bridge.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+import yaml
+
+from dar_control import validate as v
+from dar_control.errors import ConfigError
+from dar_control.params import N_JOINTS
+
+KINDS = ("paper_phi1", "loss_of_effectiveness", "bias", "stuck")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One actuator fault. ``joint`` is 1-based (motor 1..4), as in the paper."""
+
+    kind: str
+    joint: int
+    onset: float                 # t_f [s]
+    rate: float = math.inf       # a_i [1/s]; inf = abrupt step
+    kappa: float = 0.01          # paper_phi1 scale [N m]
+    loss: float = 0.8            # loss_of_effectiveness fraction [0, 1]
+    bias: float = 0.0            # bias [N m]
+    until: float = math.inf      # the fault clears at this time [s]
+
+    def __post_init__(self) -> None:
+        if self.kind not in KINDS:
+            raise ConfigError(f"fault kind {self.kind!r} is unknown; allowed {list(KINDS)}")
+        if isinstance(self.joint, bool) or int(self.joint) != self.joint or not 1 <= int(self.joint) <= N_JOINTS:
+            raise ConfigError(f"fault joint = {self.joint!r} is out of range; allowed 1..{N_JOINTS}")
+        object.__setattr__(self, "joint", int(self.joint))
+        object.__setattr__(self, "onset", v.in_range("fault onset", self.onset, 0.0, None))
+        rate = float(self.rate)
+        if not (rate > 0 or math.isinf(rate)) or math.isnan(rate):
+            if rate != 0.0:
+                raise ConfigError(f"fault rate = {self.rate!r} is out of range; allowed [0, inf]")
+        object.__setattr__(self, "rate", rate)
+        object.__setattr__(self, "kappa", v.in_range("fault kappa", self.kappa))
+        object.__setattr__(self, "loss", v.in_range("fault loss", self.loss, 0.0, 1.0))
+        object.__setattr__(self, "bias", v.in_range("fault bias", self.bias, -100.0, 100.0))
+        until = float(self.until)
+        if math.isnan(until) or until <= self.onset:
+            raise ConfigError(f"fault until = {self.until!r} must be after its onset {self.onset}")
+        object.__setattr__(self, "until", until)
+
+    def evolution(self, t: float) -> float:
+        """eta_i(t - t_f) of eq. 16, in [0, 1]."""
+        if t < self.onset or t >= self.until:
+            return 0.0
+        if math.isinf(self.rate):
+            return 1.0
+        return 1.0 - math.exp(-self.rate * (t - self.onset))
+
+    @classmethod
+    def from_dict(cls, d: Mapping[str, Any]) -> "Fault":
+        if not isinstance(d, Mapping):
+            raise ConfigError(f"a fault must be a mapping, got {d!r}")
+        names = {"kind", "joint", "onset", "rate", "kappa", "loss", "bias", "until"}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"fault {dict(d)} has unknown key(s) {unknown}; allowed {sorted(names)}")
+        if "kind" not in d or "joint" not in d or "onset" not in d:
+            raise ConfigError(f"fault {dict(d)} needs kind, joint and onset")
+        return cls(**{k: (math.inf if isinstance(val, str) and val.lower() in ("inf", ".inf") else val)
+                      for k, val in d.items()})
+
+
+@dataclass
+class FaultInjector:
+    """Applies a list of :class:`Fault` to sampled torque commands.
+
+    ``apply`` is the only mutator (a ``stuck`` fault remembers the torque at
+    its onset); ``reset`` forgets it. ``enabled`` switches every fault off
+    without forgetting the list (the fault injector node's runtime switch).
+    """
+
+    faults: tuple[Fault, ...] = ()
+    enabled: bool = True
+    _stuck: dict = field(default_factory=dict, repr=False)
+
+    def __post_init__(self) -> None:
+        self.faults = tuple(self.faults)
+
+    def reset(self) -> None:
+        self._stuck.clear()
+
+    def apply(self, t: float, q: Sequence[float], qdot: Sequence[float],
+              torque: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+        """Return (applied torque, injected eta*phi), both (4,) [N m]."""
+        torque = np.asarray(torque, dtype=float)
+        added = np.zeros(N_JOINTS)
+        if self.enabled:
+            for f in self.faults:
+                eta = f.evolution(t)
+                i = f.joint - 1
+                if f.kind == "stuck" and t >= f.onset:
+                    held = self._stuck.setdefault(id(f), float(torque[i]))
+                if eta == 0.0:
+                    continue
+                if f.kind == "paper_phi1":
+                    phi = f.kappa * (15.0 * math.sin(q[0] * q[1]) + 2.0 * math.cos(qdot[0] * q[1])
+                                     + 8.0 * math.cos(qdot[0] * qdot[1]))
+                elif f.kind == "loss_of_effectiveness":
+                    phi = -f.loss * torque[i]
+                elif f.kind == "bias":
+                    phi = f.bias
+                else:  # stuck
+                    phi = held - torque[i]
+                added[i] += eta * phi
+        return torque + added, added
+
+
+def load_faults(spec: str | Path | Iterable[Mapping] | None, *, kappa: float | None = None,
+                scenario: Mapping | None = None) -> tuple[Fault, ...]:
+    """Faults from ``'paper'`` (the scenario's list), ``'none'``, a YAML file or a list.
+
+    A YAML file holds either a list of faults or a mapping with a ``faults:``
+    list. ``kappa`` overrides the scale of every ``paper_phi1`` fault.
+    """
+    if spec is None or spec == "paper":
+        if scenario is None:
+            from dar_control.params import load_yaml
+
+            scenario = load_yaml()
+        items = scenario.get("faults", [])
+    elif spec == "none":
+        items = []
+    elif isinstance(spec, (str, Path)):
+        p = Path(spec)
+        try:
+            data = yaml.safe_load(p.read_text(encoding="utf-8"))
+        except OSError as exc:
+            raise ConfigError(f"--faults {p}: cannot read it ({exc.strerror}); allowed: paper, none or a YAML file") from None
+        items = data.get("faults", []) if isinstance(data, Mapping) else data
+    else:
+        items = list(spec)
+    if items is None:
+        items = []
+    if not isinstance(items, list):
+        raise ConfigError(f"faults must be a list of mappings, got {type(items).__name__}")
+    faults = [Fault.from_dict(d) for d in items]
+    if kappa is not None:
+        faults = [Fault(**{**f.__dict__, "kappa": kappa}) if f.kind == "paper_phi1" else f for f in faults]
+    return tuple(faults)

@@ -23,7 +23,9 @@ class LowPass:
     def __init__(self, n: int, cutoff_hz: float, dt: float):
         self.n = int(n)
         self.dt = v.positive("dt", dt)
-        self.cutoff_hz = v.in_range("cutoff_hz", cutoff_hz, 0.0, None, lo_open=True)
+        self.cutoff_hz = float(cutoff_hz)
+        if not (self.cutoff_hz == math.inf):
+            v.in_range("cutoff_hz", cutoff_hz, 0.0, None, lo_open=True)
         if math.isinf(self.cutoff_hz):
             self._b = self._a = None
         else:

@@ -97,11 +97,14 @@ def test_invalid_vector_is_rejected_with_documented_reason(name):
 
 def test_stream_vector():
     (stream_hex, accepted, stats, pending), = doc_table("vectors:stream")
-    stream = bytes.fromhex(stream_hex)
+    parts = [bytes.fromhex(p) for p in stream_hex.split("/")]  # '/' = idle line, flush()
     want = [VALID[n.strip()][0] for n in accepted.split(",")]
-    for chunk in (1, 3, 17, len(stream)):
-        dec = StreamDecoder()
-        got = [f for i in range(0, len(stream), chunk) for f in dec.feed(stream[i:i + chunk])]
+    for chunk in (1, 3, 17, 4096):
+        dec, got = StreamDecoder(), []
+        for k, part in enumerate(parts):
+            if k:
+                got += dec.flush()
+            got += [f for i in range(0, len(part), chunk) for f in dec.feed(part[i:i + chunk])]
         assert [encode(f.msg, f.seq) for f in got] == want
         assert dataclasses.asdict(dec.stats) == json.loads(stats)
         assert dec.pending == int(pending)
@@ -230,15 +233,23 @@ def _sent(msgs: list) -> list[bytes]:
     return [encode(m, (start + i) % 65536) for i, m in enumerate(msgs)]
 
 
-def _decode_all(stream: bytes, cuts: list[int]) -> tuple[list[bytes], StreamDecoder]:
+def _decode_all(stream: bytes, cuts: list[int], flush: bool = True) -> tuple[list[bytes], StreamDecoder]:
+    """Feed ``stream`` split at ``cuts``; then flush (the line goes idle)."""
     dec, out, last = StreamDecoder(), [], 0
     for c in sorted({c % (len(stream) + 1) for c in cuts}) + [len(stream)]:
         out += dec.feed(stream[last:c])
         last = c
+    if flush:
+        out += dec.flush()
+        assert dec.pending == 0
     return [encode(f.msg, f.seq) for f in out], dec
 
 
-@given(st.lists(messages, min_size=1, max_size=12), st.lists(st.binary(max_size=40), min_size=13, max_size=13),
+SYNCISH = [b"\xa5", b"\xa5\x5a", b"\xa5\x5a\x40", b"\xa5\x5a\x0a\x10", b"\xa5\x5a\x18\x20\x00", b"\xa5\x5a\x00\x55"]
+garbage = st.lists(st.one_of(st.binary(max_size=12), st.sampled_from(SYNCISH)), max_size=4).map(b"".join)
+
+
+@given(st.lists(messages, min_size=1, max_size=12), st.lists(garbage, min_size=13, max_size=13),
        st.lists(st.integers(0, 10**6), max_size=8))
 @FUZZ
 def test_resync_after_garbage_finds_every_frame(msgs, garbage, cuts):
@@ -255,7 +266,7 @@ def corrupted_streams(draw):
     frames = _sent(draw(st.lists(messages, min_size=2, max_size=10)))
     parts, intact = [], []
     for f in frames:
-        parts.append(draw(st.sampled_from([b"", b"\x00", b"\xa5", b"\xa5\x5a", b"\xff\xa5\x5a\x0a\x10"])))
+        parts.append(draw(garbage))
         action = draw(st.sampled_from(["keep", "keep", "flip", "truncate"]))
         if action == "flip":
             g = bytearray(f)
@@ -284,9 +295,18 @@ def test_corrupted_frames_are_never_accepted(case, cuts):
 @FUZZ
 def test_chunking_does_not_change_the_result(case, cuts):
     stream = case[0]
-    whole, d1 = _decode_all(stream, [])
-    split, d2 = _decode_all(stream, cuts)
+    whole, d1 = _decode_all(stream, [], flush=False)
+    split, d2 = _decode_all(stream, cuts, flush=False)
     assert whole == split and d1.stats == d2.stats and d1.pending == d2.pending
+
+
+def test_flush_releases_a_frame_held_behind_a_false_header():
+    frame = encode(Command.pwm([1, 2, 3, 4]), 9)
+    dec = StreamDecoder()
+    assert dec.feed(b"\xa5\x5a\x12" + frame) == []  # waits for 8 + 0x12 bytes
+    assert [encode(f.msg, f.seq) for f in dec.flush()] == [frame]
+    assert dec.pending == 0 and dec.stats.truncated == 1 and dec.stats.bytes_discarded == 3
+    assert dec.flush() == [] and dec.stats.truncated == 1
 
 
 def test_counters_on_known_damage():

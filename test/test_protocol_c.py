@@ -98,10 +98,14 @@ def python_kind(raw: bytes) -> dict:
         return {"error": exc.kind}
 
 
-def python_stream(stream: bytes) -> list[dict]:
-    dec = StreamDecoder()
-    out = [frame_to_dict(f) for f in dec.feed(stream)]
-    return out + [{"stats": dataclasses.asdict(dec.stats), "pending": dec.pending}]
+def python_stream(parts: list[bytes]) -> list[dict]:
+    """What the C ``stream`` command prints for ``'/'.join(hex parts)``."""
+    dec, out = StreamDecoder(), []
+    for k, part in enumerate(parts):
+        if k:
+            out += dec.flush()
+        out += dec.feed(part)
+    return [frame_to_dict(f) for f in out] + [{"stats": dataclasses.asdict(dec.stats), "pending": dec.pending}]
 
 
 def corrupt_stream(rng: random.Random, n: int) -> bytes:
@@ -199,10 +203,11 @@ def test_c_rejects_damaged_frames_like_python(cli):
 @pytest.mark.parametrize("seed", range(4))
 def test_c_stream_parser_matches_python(cli, seed):
     rng = random.Random(seed)
-    stream = corrupt_stream(rng, 400) + bytes(rng.randrange(256) for _ in range(2000))
-    want = python_stream(stream)
+    parts = [corrupt_stream(rng, 100) for _ in range(4)] + [bytes(rng.randrange(256) for _ in range(2000))]
+    want = python_stream(parts)
+    assert len(want) > 200  # most frames survive
     for chunk in ("1", str(rng.randint(2, 100))):
-        got = [json.loads(g) for g in run(cli, "stream", chunk, stdin=stream.hex())]
+        got = [json.loads(g) for g in run(cli, "stream", chunk, stdin=" / ".join(p.hex() for p in parts))]
         assert got == want
 
 

@@ -399,6 +399,19 @@ class Frame(NamedTuple):
 def encode(msg: Message, seq: int) -> bytes:
     """Return the complete frame (sync .. CRC) carrying ``msg`` with SEQ ``seq``.
 
+    Parameters
+    ----------
+    msg : Message
+        One of Hello, HelloAck, Command, State, Heartbeat, Nack (validated
+        when it was constructed).
+    seq : int
+        The sender's frame counter, 0 .. 65535.
+
+    Returns
+    -------
+    bytes
+        8 + PAYLOAD_SIZE[msg.TYPE] bytes.
+
     Raises
     ------
     DomainError
@@ -431,6 +444,16 @@ def decode_frame(data: bytes | bytearray | memoryview) -> Frame:
     <= 64, total size = 8 + LEN and LEN equal to the payload size of a known
     TYPE (``length``), CRC (``crc``), TYPE known (``type``), field ranges
     (``payload``).
+
+    Parameters
+    ----------
+    data : bytes-like
+        One frame, sync to CRC, nothing before or after.
+
+    Returns
+    -------
+    Frame
+        ``(msg, seq)``.
 
     Raises
     ------
@@ -498,6 +521,7 @@ class StreamStats:
     bad_length: int = 0       #: candidates whose LEN does not match their known TYPE
     unknown_type: int = 0     #: CRC-valid frames of an unknown TYPE (skipped)
     payload_errors: int = 0   #: CRC-valid frames with out-of-range fields (skipped)
+    truncated: int = 0        #: flush() calls that found an unfinished candidate
     resyncs: int = 0          #: times sync was lost (each run of discarded bytes)
     bytes_discarded: int = 0  #: bytes not part of any CRC-valid frame
 
@@ -511,6 +535,10 @@ class StreamDecoder:
     CRC) it drops only the first byte and searches again, so a valid frame
     hidden inside a corrupted or truncated one is still found. The algorithm
     (and so every counter) is identical to ``dar_parser_feed`` in C.
+
+    A false or truncated header followed by silence holds back the frames
+    after it until more bytes arrive; call :meth:`flush` when the line has
+    been idle (docs/myrio_protocol.md §7) to resolve it.
     """
 
     _CHUNK = 4096
@@ -531,6 +559,24 @@ class StreamDecoder:
         self.stats = StreamStats()
 
     def feed(self, data: bytes | bytearray | memoryview) -> list[Frame]:
+        """Add received bytes; return the frames they complete, in order.
+
+        Parameters
+        ----------
+        data : bytes-like
+            Any bytes, of any length (an empty chunk is fine).
+
+        Returns
+        -------
+        list of Frame
+            Decoded, CRC-checked, range-checked frames; rejected bytes only
+            change :attr:`stats`.
+
+        Raises
+        ------
+        DomainError
+            ``data`` is not bytes-like (never for any byte content).
+        """
         try:
             raw = bytes(memoryview(data))
         except TypeError:
@@ -538,6 +584,19 @@ class StreamDecoder:
         out: list[Frame] = []
         for i in range(0, len(raw), self._CHUNK):
             self._buf += raw[i:i + self._CHUNK]
+            self._process(out)
+        return out
+
+    def flush(self) -> list[Frame]:
+        """The line is idle: treat the pending candidate as truncated, drop
+        its first byte and rescan until nothing is pending. Returns the
+        frames this uncovers (same as ``dar_parser_flush`` in C)."""
+        out: list[Frame] = []
+        if self._buf:
+            self.stats.truncated += 1
+        while self._buf:
+            self._discard(1)
+            del self._buf[:1]
             self._process(out)
         return out
 
@@ -636,6 +695,14 @@ class SeqTracker:
         self.received = self.lost = self.duplicates = self.late = self.restarts = 0
 
     def update(self, seq: int) -> SeqUpdate:
+        """Classify the SEQ of a received frame and update the counters.
+
+        Returns
+        -------
+        SeqUpdate
+            ``kind`` and, for a GAP, the number of frames ``lost``;
+            ``.fresh`` says whether the frame may be applied.
+        """
         seq = _int_in("seq", seq, 0, _U16)
         self.received += 1
         if self.last is None:

@@ -28,6 +28,7 @@ from __future__ import annotations
 import contextlib
 import dataclasses
 import enum
+import itertools
 import json
 import os
 import shutil
@@ -38,7 +39,7 @@ import threading
 import time
 import warnings
 import zlib
-from collections.abc import Iterable, Iterator, Mapping, Sequence
+from collections.abc import Iterable, Iterator, Mapping
 from io import BytesIO
 from pathlib import Path
 from typing import Any
@@ -427,7 +428,8 @@ class BagWriter:
             pairs = np.empty((len(idx), 2), dtype="<u8")
             pairs[:, 0] = times
             pairs[:, 1] = offsets
-            chunk = _record_bytes(Chunk(compression=self._compression, data=self._compress(data),
+            compressed = self._compress(data)
+            chunk = _record_bytes(Chunk(compression=self._compression, data=compressed,
                                         message_start_time=t0, message_end_time=t1,
                                         uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
             start = self._pos
@@ -446,7 +448,7 @@ class BagWriter:
             self._chunk_indexes.append(ChunkIndex(
                 message_start_time=t0, message_end_time=t1, chunk_start_offset=start, chunk_length=len(chunk),
                 message_index_offsets=index_offsets, message_index_length=pos - start - len(chunk),
-                compression=self._compression, compressed_size=len(chunk) - 49 - len(self._compression),
+                compression=self._compression, compressed_size=len(compressed),
                 uncompressed_size=len(data)))
             by_id = {t.id: t for t in self._topics.values()}
             for cid, n in counts.items():
@@ -600,16 +602,43 @@ def mcap_files(path: str | os.PathLike[str]) -> list[Path]:
     return files
 
 
+class _RawIndex:
+    """A Message Index record left unparsed: channel id and its (log time, offset) pairs as bytes."""
+
+    __slots__ = ("channel_id", "pairs")
+
+    def __init__(self, channel_id: int, pairs: bytes) -> None:
+        self.channel_id, self.pairs = channel_id, pairs
+
+
+class _LinearReader(StreamReader):
+    """StreamReader that hands Message Index records over raw.
+
+    StreamReader decodes each index entry in Python (more than half of the
+    read time); the numpy path reads them with one ``np.frombuffer``.  If
+    mcap renames this private hook, the override is dead code: indexes are
+    then parsed the slow way and ignored.
+    """
+
+    def _read_record(self, opcode: int, length: int) -> Any:
+        if opcode == 0x07:
+            cid = self._stream.read2()
+            return _RawIndex(cid, self._stream.read(self._stream.read4()))
+        return super()._read_record(opcode, length)
+
+
 class Scan:
     """One linear pass over an MCAP file, complete or truncated.
 
-    ``batches()`` yields lists of ``(channel_id, log_time, publish_time, data)``
-    (one list per chunk, in file order); meanwhile ``schemas``, ``channels``
-    and ``metadata`` fill as their records are met (always before the messages
-    that use them).  Afterwards ``complete`` says whether the footer was read,
-    ``good_bytes`` where the last intact record ended, ``error`` why reading
-    stopped early and ``corrupt_chunks`` how many chunks failed their CRC or
-    decompression.
+    ``chunks()`` yields ``(data, index)`` per chunk in file order: the
+    decompressed, CRC-checked records and the chunk's message indexes
+    ``{channel id: pairs bytes}``; ``batches()`` yields the messages of each
+    chunk as ``(channel id, log time, publish time, data)``.  Meanwhile
+    ``schemas``, ``channels`` and ``metadata`` fill as their records are met
+    (always before the messages that use them).  Afterwards ``complete`` says
+    whether the footer was read, ``good_bytes`` where the last intact record
+    ended, ``error`` why reading stopped early, ``corrupt_chunks`` how many
+    chunks failed their CRC or decompression.
     """
 
     def __init__(self, path: str | os.PathLike[str]) -> None:
@@ -622,14 +651,15 @@ class Scan:
         self.error: str | None = None
         self.corrupt_chunks = 0
         self.size = self.path.stat().st_size
+        self._zstd: Any = None
 
     def records(self) -> Iterator[Any]:
-        """Top-level records (chunks not opened), stopping quietly at a truncated tail."""
+        """Top-level records (chunks unopened), stopping quietly at a truncated tail."""
         with open(self.path, "rb") as f:
             if f.read(8) != _MAGIC:
                 raise BagError(f"{self.path} is not an MCAP file")
             f.seek(0)
-            it = iter(StreamReader(f, emit_chunks=True).records)
+            it = iter(_LinearReader(f, emit_chunks=True).records)
             while True:
                 try:
                     rec = next(it)
@@ -649,51 +679,118 @@ class Scan:
                     self.complete = True
                 yield rec
 
-    def batches(self) -> Iterator[list[tuple[int, int, int, memoryview]]]:
-        for rec in self.records():
+    def chunks(self) -> Iterator[tuple[bytes, dict[int, bytes]]]:
+        pending: Chunk | None = None
+        index: dict[int, bytes] = {}
+        for rec in itertools.chain(self.records(), [None]):
+            if isinstance(rec, _RawIndex):
+                if pending is not None:
+                    index[rec.channel_id] = rec.pairs
+                continue
+            if pending is not None:
+                data = self._decompress(pending)
+                if data is not None:
+                    yield data, index
+                pending, index = None, {}
             if isinstance(rec, Chunk):
-                try:
-                    batch = self._open_chunk(rec)
-                except (ValueError, struct.error, RuntimeError, McapError) as exc:
-                    self.corrupt_chunks += 1
-                    self.error = f"corrupt chunk: {exc}"
-                    continue
-                if batch:
-                    yield batch
-            elif isinstance(rec, Message):
-                yield [(rec.channel_id, rec.log_time, rec.publish_time, memoryview(rec.data))]
+                pending = rec
+            elif isinstance(rec, Message):  # unchunked files: one record per "chunk"
+                yield _MSG.pack(5, 22 + len(rec.data), rec.channel_id, rec.sequence, rec.log_time,
+                                rec.publish_time) + rec.data, {}
 
-    def _open_chunk(self, chunk: Chunk) -> list[tuple[int, int, int, memoryview]]:
-        if chunk.compression == "zstd":
-            import zstandard
-            data = zstandard.ZstdDecompressor().decompress(chunk.data, max_output_size=chunk.uncompressed_size)
-        elif chunk.compression == "lz4":
-            import lz4.frame
-            data = lz4.frame.decompress(chunk.data)
-        elif chunk.compression == "":
-            data = chunk.data
-        else:
-            raise ValueError(f"unsupported chunk compression {chunk.compression!r}")
-        if len(data) != chunk.uncompressed_size or (chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc):
-            raise ValueError("size or CRC mismatch")
+    def batches(self) -> Iterator[list[tuple[int, int, int, memoryview]]]:
+        for data, _ in self.chunks():
+            batch = self.messages_in(data)
+            if batch:
+                yield batch
+
+    def _decompress(self, chunk: Chunk) -> bytes | None:
+        try:
+            if chunk.compression == "zstd":
+                if self._zstd is None:
+                    import zstandard
+                    self._zstd = zstandard.ZstdDecompressor()
+                data = self._zstd.decompress(chunk.data, max_output_size=chunk.uncompressed_size)
+            elif chunk.compression == "lz4":
+                import lz4.frame
+                data = lz4.frame.decompress(chunk.data)
+            elif chunk.compression == "":
+                data = chunk.data
+            else:
+                raise ValueError(f"unsupported compression {chunk.compression!r}")
+            if len(data) != chunk.uncompressed_size or (
+                    chunk.uncompressed_crc and zlib.crc32(data) != chunk.uncompressed_crc):
+                raise ValueError("size or CRC mismatch")
+        except (ValueError, RuntimeError, McapError) as exc:  # zstd/lz4 errors subclass these
+            self.corrupt_chunks += 1
+            self.error = f"corrupt chunk: {exc}"
+            return None
+        return data
+
+    def messages_in(self, data: bytes) -> list[tuple[int, int, int, memoryview]]:
+        """Messages of one chunk by a plain loop; schema/channel records inside chunks are registered."""
         out = []
         view = memoryview(data)
         pos, end = 0, len(data)
         unpack_msg, unpack_rec = _MSG.unpack_from, _REC.unpack_from
-        while pos < end:
-            if data[pos] == 5:
-                _, length, cid, _, log, pub = unpack_msg(data, pos)
-                out.append((cid, log, pub, view[pos + 31:pos + 9 + length]))
-            else:
-                opcode, length = unpack_rec(data, pos)
-                if opcode in (3, 4):
-                    stream = ReadDataStream(BytesIO(data[pos + 9:pos + 9 + length]))
-                    rec = (Schema if opcode == 3 else Channel).read(stream)
-                    (self.schemas if opcode == 3 else self.channels)[rec.id] = rec
-            pos += 9 + length
+        try:
+            while pos < end:
+                if data[pos] == 5:
+                    _, length, cid, _, log, pub = unpack_msg(data, pos)
+                    out.append((cid, log, pub, view[pos + 31:pos + 9 + length]))
+                else:
+                    opcode, length = unpack_rec(data, pos)
+                    if opcode in (3, 4):
+                        rec = (Schema if opcode == 3 else Channel).read(
+                            ReadDataStream(BytesIO(data[pos + 9:pos + 9 + length])))
+                        (self.schemas if opcode == 3 else self.channels)[rec.id] = rec
+                pos += 9 + length
+        except (struct.error, McapError, UnicodeDecodeError):
+            pos = -1
         if pos != end:
-            raise ValueError("chunk records overrun the chunk")
+            self.corrupt_chunks += 1
+            self.error = "corrupt chunk: records overrun the chunk"
         return out
+
+
+def _indexed_groups(data: bytes, index: dict[int, bytes]) -> dict[int, tuple[np.ndarray, Any]] | None:
+    """Per channel ``(log times, payloads)`` of a chunk located through its message indexes.
+
+    Payloads are an (n, L) uint8 matrix when all have length L, else a list.
+    None unless the indexes account for every byte of the chunk (then the
+    plain loop of :meth:`Scan.messages_in` takes over).
+    """
+    arr = np.frombuffer(data, dtype=np.uint8)
+    view = memoryview(data)
+    out: dict[int, tuple[np.ndarray, Any]] = {}
+    covered = 0
+    for cid, raw in index.items():
+        pairs = np.frombuffer(raw, dtype="<u8").reshape(-1, 2)
+        offs = pairs[:, 1].astype(np.intp)
+        if offs.size == 0:
+            continue
+        if offs.max() + 31 > len(data) or (arr[offs] != 5).any() or \
+                ((arr[offs + 9] | (arr[offs + 10].astype(np.intp) << 8)) != cid).any():
+            return None
+        lengths = arr[offs[:, None] + np.arange(1, 9)].copy().view("<u8")[:, 0].astype(np.intp)
+        covered += int(lengths.sum()) + 9 * len(lengths)
+        if covered > len(data) or (lengths < 22).any() or (offs + 9 + lengths).max() > len(data):
+            return None
+        size = lengths - 22
+        starts = offs + 31
+        step = np.diff(starts)
+        if (size == size[0]).all():
+            n = int(size[0])
+            if len(step) and (step == step[0]).all() and step[0] >= n:  # topics written in a fixed cycle
+                payloads: Any = np.lib.stride_tricks.as_strided(
+                    arr[starts[0]:], shape=(len(starts), n), strides=(int(step[0]), 1), writeable=False)
+            else:
+                payloads = np.frombuffer(b"".join([view[o:o + n] for o in starts.tolist()]),
+                                         dtype=np.uint8).reshape(len(starts), n)
+        else:
+            payloads = [view[o:o + n] for o, n in zip(starts.tolist(), size.tolist())]
+        out[cid] = (pairs[:, 0].astype(np.int64), payloads)
+    return out if covered == len(data) else None
 
 
 def _warn_truncated(scan: Scan) -> None:
@@ -808,52 +905,7 @@ class TopicArrays:
         return tuple(msgdefs.parse_dim_label(lb) for lb in self.labels)
 
 
-ARRAY_TYPES = (msgdefs.JOINT_STATE, msgdefs.FLOAT64_MULTI_ARRAY, msgdefs.CLOCK)
-
-
-def _keep_index(keep: Sequence[tuple[int, int]]) -> np.ndarray:
-    return np.concatenate([np.arange(a, b) for a, b in keep]) if keep else np.zeros(0, dtype=np.intp)
-
-
-def _stamps(m: np.ndarray, e: str) -> np.ndarray:
-    sec = m[:, 4:8].copy().view(e + "i4")[:, 0].astype(np.int64)
-    return sec * 1_000_000_000 + m[:, 8:12].copy().view(e + "u4")[:, 0]
-
-
-def _columns(m: np.ndarray, e: str, off: int, n: int) -> np.ndarray:
-    return m[:, off:off + 8 * n].copy().view(e + "f8").astype(np.float64)
-
-
-def _decode_batch(msgtype: str, payloads: list[memoryview]) -> tuple[Any, dict[str, np.ndarray], np.ndarray]:
-    """(layout key, fields, stamps) of messages that share one layout; else per-message decoding."""
-    first = payloads[0]
-    parse = {msgdefs.JOINT_STATE: msgdefs.parse_joint_state, msgdefs.FLOAT64_MULTI_ARRAY: msgdefs.parse_multiarray,
-             msgdefs.CLOCK: None}[msgtype]
-    lay = parse(first) if parse else None
-    uniform = all(len(p) == len(first) for p in payloads)
-    if uniform:
-        m = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), len(first))
-        if lay is not None:
-            keep = _keep_index(lay.keep)
-            uniform = bool((m[:, keep] == m[0, keep]).all())
-    if not uniform:
-        parts = [_decode_batch(msgtype, [p]) for p in payloads]
-        keys = {k for k, _, _ in parts}
-        if len(keys) > 1:
-            raise DomainError(f"{msgtype} layout changes within the topic ({sorted(map(str, keys))[:2]}); "
-                              f"use read_messages")
-        fields = {f: np.concatenate([p[1][f] for p in parts]) for f in parts[0][1]}
-        return parts[0][0], fields, np.concatenate([p[2] for p in parts])
-    e = "<" if first[1] else ">"
-    if msgtype == msgdefs.CLOCK:
-        return None, {}, _stamps(m, e)
-    if msgtype == msgdefs.JOINT_STATE:
-        fields = {f: _columns(m, e, off, n) for f, (off, n) in zip(("position", "velocity", "effort"), lay.arrays)}
-        return lay.names, fields, _stamps(m, e)
-    data = _columns(m, e, *lay.data)
-    if int(np.prod(lay.sizes)) == lay.data[1] and lay.sizes:
-        data = data.reshape(len(payloads), *lay.sizes)
-    return lay.labels, {"data": data}, np.zeros(0, dtype=np.int64)
+ARRAY_TYPES = msgdefs.ARRAY_TYPES
 
 
 def read_topic_arrays(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> dict[str, TopicArrays]:
@@ -863,18 +915,19 @@ def read_topic_arrays(path: str | os.PathLike[str], topics: Iterable[str] | None
     requested topic that is missing or of another type, or whose layout
     (joint names, array lengths, dim labels) changes mid-recording.
     """
-    wanted = None if topics is None else list(dict.fromkeys(topics))
+    wanted = None if topics is None else set(topics)
     got: dict[str, dict[str, Any]] = {}
     for file in mcap_files(path):
         scan = Scan(file)
-        for batch in scan.batches():
-            groups: dict[int, tuple[list[int], list[memoryview]]] = {}
-            for cid, log, _, data in batch:
-                g = groups.get(cid)
-                if g is None:
-                    g = groups[cid] = ([], [])
-                g[0].append(log)
-                g[1].append(data)
+        for data, index in scan.chunks():
+            groups = _indexed_groups(data, index) if index else None
+            if groups is None:
+                loose: dict[int, tuple[list[int], list[memoryview]]] = {}
+                for cid, log, _, payload in scan.messages_in(data):
+                    g = loose.setdefault(cid, ([], []))
+                    g[0].append(log)
+                    g[1].append(payload)
+                groups = {cid: (np.array(g[0], dtype=np.int64), g[1]) for cid, g in loose.items()}
             for cid, (logs, payloads) in groups.items():
                 ch = scan.channels.get(cid)
                 schema = scan.schemas.get(ch.schema_id) if ch else None
@@ -883,18 +936,19 @@ def read_topic_arrays(path: str | os.PathLike[str], topics: Iterable[str] | None
                 acc = got.setdefault(ch.topic, {"msgtype": schema.name, "key": None, "parts": []})
                 if schema.name not in ARRAY_TYPES:
                     continue
-                key, fields, stamps = _decode_batch(schema.name, payloads)
+                key, fields, stamps = msgdefs.decode_batch(schema.name, payloads)
                 if acc["parts"] and key != acc["key"]:
-                    raise DomainError(f"topic {ch.topic}: layout changes from {acc['key']} to {key}; use read_messages")
+                    raise DomainError(f"topic {ch.topic}: layout changes from {acc['key']} to {key}; "
+                                      f"use read_messages")
                 acc["key"] = key
-                acc["parts"].append((np.array(logs, dtype=np.int64), stamps, fields))
+                acc["parts"].append((logs, stamps, fields))
         for ch in scan.channels.values():
             schema = scan.schemas.get(ch.schema_id)
             if schema is not None and (wanted is None or ch.topic in wanted):
                 got.setdefault(ch.topic, {"msgtype": schema.name, "key": None, "parts": []})
         if not scan.complete:
             _warn_truncated(scan)
-    for topic in wanted or []:
+    for topic in sorted(wanted or ()):
         if topic not in got:
             raise DomainError(f"topic {topic!r} is not in {path}; topics: {sorted(got)}")
         if got[topic]["msgtype"] not in ARRAY_TYPES:
@@ -906,19 +960,17 @@ def _assemble(topic: str, acc: dict[str, Any]) -> TopicArrays:
     msgtype, parts, key = acc["msgtype"], acc["parts"], acc["key"]
     if parts:
         log = np.concatenate([p[0] for p in parts])
-        stamp = np.concatenate([p[1] for p in parts]) if len(parts[0][1]) or not parts[0][2] else log
+        stamp = log if parts[0][1] is None else np.concatenate([p[1] for p in parts])
         fields = {f: np.concatenate([p[2][f] for p in parts]) for f in parts[0][2]}
     else:
         log = stamp = np.zeros(0, dtype=np.int64)
         fields = {f: np.zeros((0, 0)) for f in
                   {msgdefs.JOINT_STATE: ("position", "velocity", "effort"),
                    msgdefs.FLOAT64_MULTI_ARRAY: ("data",)}.get(msgtype, ())}
-    if msgtype == msgdefs.FLOAT64_MULTI_ARRAY:
-        stamp = log
     if len(log) > 1 and np.any(np.diff(log) < 0):
         order = np.argsort(log, kind="stable")
         log, stamp = log[order], stamp[order]
         fields = {f: v[order] for f, v in fields.items()}
     return TopicArrays(topic, msgtype, log, stamp, fields,
-                       names=tuple(key or ()) if msgtype == msgdefs.JOINT_STATE else (),
-                       labels=tuple(key or ()) if msgtype == msgdefs.FLOAT64_MULTI_ARRAY else ())
+                       names=key[0] if key and msgtype == msgdefs.JOINT_STATE else (),
+                       labels=key[0] if key and msgtype == msgdefs.FLOAT64_MULTI_ARRAY else ())

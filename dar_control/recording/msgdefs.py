@@ -31,6 +31,7 @@ from collections.abc import Sequence
 from typing import Any, NamedTuple
 
 import numpy as np
+from rosbags.serde import SerdeError
 
 from dar_control.errors import DomainError
 
@@ -60,11 +61,13 @@ def msgdef(msgtype: str, store: Any = None) -> tuple[str, str]:
     after a line of 80 ``=`` and ``MSG: pkg/Type`` (the rosbag2 MCAP schema
     format).
     """
+    from rosbags.typesys import TypesysError
+
     store = store or typestore()
     try:
         text, _ = store.generate_msgdef(msgtype, ros_version=2)
         digest = store.hash_rihs01(msgtype)
-    except KeyError:
+    except (KeyError, TypesysError):
         raise DomainError(
             f"msgtype {msgtype!r} is not in the ROS 2 Jazzy typestore; pass msgdef= explicitly"
         ) from None
@@ -177,8 +180,6 @@ def deserialize(data: bytes | memoryview, msgtype: str, store: Any = None) -> An
     of the *estimated* size, up to several bytes longer than the message, which
     rosbags' strict size check rejects; such trailing bytes are accepted here.
     """
-    from rosbags.serde import SerdeError
-
     store = store or typestore()
     try:
         return store.deserialize_cdr(data, msgtype)
@@ -357,3 +358,74 @@ def trim_cdr(data: bytes | memoryview, msgtype: str, store: Any = None) -> bytes
     except (struct.error, UnicodeDecodeError, ValueError) as exc:
         raise DomainError(f"data is not a serialized {msgtype}: {exc}") from None
     return bytes(data[:4 + pos])
+
+
+# --------------------------------------------------------------------------- vectorized decoding
+ARRAY_TYPES = (JOINT_STATE, FLOAT64_MULTI_ARRAY, CLOCK)
+
+
+def _keep_index(keep: Sequence[tuple[int, int]]) -> np.ndarray:
+    return np.concatenate([np.arange(a, b) for a, b in keep]) if keep else np.zeros(0, dtype=np.intp)
+
+
+def _stamps(m: np.ndarray, e: str) -> np.ndarray:
+    sec = m[:, 4:8].copy().view(e + "i4")[:, 0].astype(np.int64)
+    return sec * _NS + m[:, 8:12].copy().view(e + "u4")[:, 0]
+
+
+def _columns(m: np.ndarray, e: str, off: int, n: int) -> np.ndarray:
+    return m[:, off:off + 8 * n].copy().view(e + "f8").astype(np.float64)
+
+
+def decode_batch(msgtype: str, payloads: np.ndarray | Sequence[bytes | memoryview]
+                 ) -> tuple[Any, dict[str, np.ndarray], np.ndarray | None]:
+    """``(layout key, fields, stamps)`` of many serialized messages of one type in ARRAY_TYPES.
+
+    ``payloads``: an (n, L) uint8 matrix or a list of bytes-likes.  One numpy
+    pass when all messages have the same length and the same layout-bearing
+    bytes (string lengths and contents, counts; padding and values excluded),
+    else message by message.  ``key`` identifies the layout (JointState: names
+    and array lengths; Float64MultiArray: labels, sizes, data length), so
+    batches can be checked for consistency.  ``fields``: position/velocity/
+    effort (n, k) or data (n, *sizes); ``stamps``: int64 ns or None
+    (Float64MultiArray has no header).
+    """
+    if isinstance(payloads, np.ndarray):
+        m = payloads
+    elif payloads and all(len(p) == len(payloads[0]) for p in payloads):
+        m = np.frombuffer(b"".join(payloads), dtype=np.uint8).reshape(len(payloads), len(payloads[0]))
+    else:
+        return _decode_rows(msgtype, [np.frombuffer(p, dtype=np.uint8)[None, :] for p in payloads])
+    first = m[0].tobytes()
+    e = "<" if first[1] else ">"
+    if msgtype == CLOCK:
+        if m.shape[1] < 12:
+            raise DomainError("Clock message shorter than 12 bytes")
+        return None, {}, _stamps(m, e)
+    if msgtype == JOINT_STATE:
+        lay: Any = parse_joint_state(first)
+    elif msgtype == FLOAT64_MULTI_ARRAY:
+        lay = parse_multiarray(first)
+    else:
+        raise DomainError(f"no array decoding for {msgtype}; supported: {ARRAY_TYPES}")
+    keep = _keep_index(lay.keep)
+    if len(m) > 1 and not (m[:, keep] == m[0, keep]).all():
+        return _decode_rows(msgtype, [m[i:i + 1] for i in range(len(m))])
+    if msgtype == JOINT_STATE:
+        fields = {f: _columns(m, e, off, n) for f, (off, n) in zip(("position", "velocity", "effort"), lay.arrays)}
+        return (lay.names, tuple(n for _, n in lay.arrays)), fields, _stamps(m, e)
+    data = _columns(m, e, *lay.data)
+    if lay.sizes and int(np.prod(lay.sizes)) == lay.data[1]:
+        data = data.reshape(len(m), *lay.sizes)
+    return (lay.labels, lay.sizes, lay.data[1]), {"data": data}, None
+
+
+def _decode_rows(msgtype: str, rows: list[np.ndarray]) -> tuple[Any, dict[str, np.ndarray], np.ndarray | None]:
+    parts = [decode_batch(msgtype, r) for r in rows]
+    keys = {k for k, _, _ in parts}
+    if len(keys) > 1:
+        raise DomainError(f"{msgtype} layout changes between messages ({sorted(map(str, keys))[:2]}); "
+                          f"use read_messages")
+    fields = {f: np.concatenate([p[1][f] for p in parts]) for f in parts[0][1]}
+    stamps = None if parts[0][2] is None else np.concatenate([p[2] for p in parts])
+    return parts[0][0], fields, stamps

@@ -400,6 +400,23 @@ void dar_parser_feed(dar_parser_t *p, const uint8_t *data, size_t n, dar_frame_c
     }
 }
 
+void dar_parser_flush(dar_parser_t *p, dar_frame_cb cb, void *ctx)
+{
+    if (!p) return;
+    if (p->len > 0u) p->stats.truncated += 1u;
+    while (p->len > 0u) {
+        discard(p, 1u);
+        memmove(p->buf, p->buf + 1, p->len - 1u);
+        p->len -= 1u;
+        process(p, cb, ctx);
+    }
+}
+
+size_t dar_parser_pending(const dar_parser_t *p)
+{
+    return p ? p->len : 0u;
+}
+
 /* ---- sequence numbers ------------------------------------------------------ */
 void dar_seq_init(dar_seq_t *t, uint8_t restart_after)
 {

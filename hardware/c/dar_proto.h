@@ -214,6 +214,7 @@ typedef struct {
     uint32_t bad_length;
     uint32_t unknown_type;
     uint32_t payload_errors;
+    uint32_t truncated;
     uint32_t resyncs;
     uint32_t bytes_discarded;
 } dar_parser_stats_t;
@@ -240,6 +241,12 @@ typedef struct {
 void dar_parser_init(dar_parser_t *p);
 /* Feed any bytes (any chunking gives the same frames and counters). cb may be NULL. */
 void dar_parser_feed(dar_parser_t *p, const uint8_t *data, size_t n, dar_frame_cb cb, void *ctx);
+/* The line has been idle (e.g. 2 ms without a byte): treat the pending
+ * candidate as truncated, drop its first byte and rescan until nothing is
+ * pending. Without this, a false header followed by silence holds back the
+ * frames behind it until more bytes arrive. */
+void dar_parser_flush(dar_parser_t *p, dar_frame_cb cb, void *ctx);
+size_t dar_parser_pending(const dar_parser_t *p);
 
 /* ---- sequence numbers ---------------------------------------------------- */
 typedef enum {

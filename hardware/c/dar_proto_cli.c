@@ -5,8 +5,9 @@
  *                               ({"type": ..., "seq": ..., fields} or {"error": "<kind>"})
  *   dar_proto_cli encode        stdin: "TYPE SEQ v1 v2 ..." (payload fields in wire order)
  *                               -> hex frame, or "error <kind>"
- *   dar_proto_cli stream [K]    stdin: hex text of a byte stream (whitespace ignored),
- *                               fed to the parser K bytes at a time (default 1);
+ *   dar_proto_cli stream [K]    stdin: hex text of a byte stream (whitespace ignored,
+ *                               '/' = idle line -> dar_parser_flush), fed to the
+ *                               parser K bytes at a time (default 1);
  *                               -> one JSON line per accepted frame, then {"stats": {...}}
  *   dar_proto_cli seq [R]       stdin: one SEQ per line -> "kind lost" lines, then counters
  *   dar_proto_cli crc           stdin: one hex string per line -> CRC as 4 hex digits
@@ -232,30 +233,57 @@ static void on_frame(void *ctx, const dar_raw_frame_t *raw, const dar_msg_t *msg
     if (status == DAR_OK && msg) print_msg(msg);
 }
 
+static void feed_chunked(dar_parser_t *p, const uint8_t *data, size_t n, size_t chunk)
+{
+    size_t off;
+    for (off = 0; off < n; off += chunk) {
+        size_t k = n - off < chunk ? n - off : chunk;
+        dar_parser_feed(p, data + off, k, on_frame, NULL);
+    }
+}
+
+/* Hex text; a '/' marks an idle line (dar_parser_flush). */
 static int cmd_stream(size_t chunk)
 {
     static char text[2u * STREAM_MAX + 1024u];
-    size_t got = fread(text, 1, sizeof text - 1u, stdin), off;
-    long n;
+    size_t got = fread(text, 1, sizeof text - 1u, stdin), n = 0, i;
+    int hi = -1;
     dar_parser_t p;
     const dar_parser_stats_t *s = &p.stats;
-    text[got] = '\0';
-    n = parse_hex(text, bytes, STREAM_MAX);
-    if (n < 0) {
-        printf("{\"error\": \"hex\"}\n");
-        return 1;
-    }
     dar_parser_init(&p);
-    for (off = 0; off < (size_t)n; off += chunk) {
-        size_t k = (size_t)n - off < chunk ? (size_t)n - off : chunk;
-        dar_parser_feed(&p, bytes + off, k, on_frame, NULL);
+    for (i = 0; i <= got; ++i) {
+        int c = i < got ? (unsigned char)text[i] : '/';
+        int v;
+        if (c == ' ' || c == '\t' || c == '\n' || c == '\r') continue;
+        if (c == '/') {
+            if (hi >= 0) {
+                printf("{\"error\": \"hex\"}\n");
+                return 1;
+            }
+            feed_chunked(&p, bytes, n, chunk);
+            n = 0;
+            if (i < got) dar_parser_flush(&p, on_frame, NULL);
+            continue;
+        }
+        v = hexval(c);
+        if (v < 0 || n >= STREAM_MAX) {
+            printf("{\"error\": \"hex\"}\n");
+            return 1;
+        }
+        if (hi < 0) {
+            hi = v;
+        } else {
+            bytes[n++] = (uint8_t)((hi << 4) | v);
+            hi = -1;
+        }
     }
     printf("{\"stats\": {\"frames_ok\": %lu, \"crc_errors\": %lu, \"oversize\": %lu, \"bad_length\": %lu, "
-           "\"unknown_type\": %lu, \"payload_errors\": %lu, \"resyncs\": %lu, \"bytes_discarded\": %lu}, "
-           "\"pending\": %lu}\n",
+           "\"unknown_type\": %lu, \"payload_errors\": %lu, \"truncated\": %lu, \"resyncs\": %lu, "
+           "\"bytes_discarded\": %lu}, \"pending\": %lu}\n",
            (unsigned long)s->frames_ok, (unsigned long)s->crc_errors, (unsigned long)s->oversize,
            (unsigned long)s->bad_length, (unsigned long)s->unknown_type, (unsigned long)s->payload_errors,
-           (unsigned long)s->resyncs, (unsigned long)s->bytes_discarded, (unsigned long)p.len);
+           (unsigned long)s->truncated, (unsigned long)s->resyncs, (unsigned long)s->bytes_discarded,
+           (unsigned long)dar_parser_pending(&p));
     return 0;
 }
 

@@ -35,7 +35,7 @@ import numpy as np
 
 from . import validate as v
 from .errors import DomainError
-from .model import P_BASE1, P_L, _arm_jac, joint_vector, pack
+from .model import P_BASE1, P_L, _arm_jac, _arm_trig, _jac_t, joint_vector, pack
 from .params import RobotParams
 
 __all__ = [
@@ -163,14 +163,25 @@ def ik_acceleration(P, q, qd, pdd, min_sin, qdd_out):
 
 @numba.njit(cache=True)
 def ik_full(P, p, pd, pdd, q_ref, min_sin, q_out, qd_out, qdd_out):
-    """Position, velocity and acceleration IK in one call; returns a status code."""
-    st = ik_position(P, p, q_ref, min_sin, q_out)
-    if st != IK_OK:
-        return st
-    st = ik_velocity(P, q_out, pd, min_sin, qd_out)
-    if st != IK_OK:
-        return st
-    return ik_acceleration(P, q_out, qd_out, pdd, min_sin, qdd_out)
+    """Position, velocity and acceleration IK in one pass per arm; returns a status code."""
+    for a in range(2):
+        i = 2 * a
+        st, qa, qb = ik_arm(P, a, p[a, 0], p[a, 1], 1.0 if a == 0 else -1.0, q_ref[i], q_ref[i + 1], min_sin)
+        if st != IK_OK:
+            return 10 * (a + 1) + st
+        tr = _arm_trig(qa, qb)
+        j11, j12, j21, j22, _, _, _, _ = _jac_t(P, a, tr, 0.0, 0.0)
+        det = P[P_L + i] * P[P_L + i + 1] * tr[3]
+        qda = (j22 * pd[a, 0] - j12 * pd[a, 1]) / det
+        qdb = (j11 * pd[a, 1] - j21 * pd[a, 0]) / det
+        _, _, _, _, d11, d12, d21, d22 = _jac_t(P, a, tr, qda, qdb)
+        rx = pdd[a, 0] - d11 * qda - d12 * qdb
+        ry = pdd[a, 1] - d21 * qda - d22 * qdb
+        q_out[i], q_out[i + 1] = qa, qb
+        qd_out[i], qd_out[i + 1] = qda, qdb
+        qdd_out[i] = (j22 * rx - j12 * ry) / det
+        qdd_out[i + 1] = (j11 * ry - j21 * rx) / det
+    return IK_OK
 
 
 def _ik_error(status: int, P: np.ndarray, point: np.ndarray, min_sin: float, what: str = "p") -> DomainError:

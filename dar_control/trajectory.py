@@ -159,7 +159,11 @@ def _path_point(PP, t, p, pd, pdd):
 
 @numba.njit(cache=True)
 def reference_point(P, PP, q0, t, min_sin, q_out, qd_out, qdd_out):
-    """Joint reference at time ``t`` into the out arrays; returns the IK status code."""
+    """Joint reference at time ``t`` into the out arrays; returns the IK status code (0 = ok).
+
+    For compiled loops: ``P, PP, q0, min_sin = traj.kernel_args``. Equals
+    :meth:`PaperTrajectory.sample` (a NaN ``t`` gives an "unreachable" status).
+    """
     p, pd, pdd = np.empty((2, 2)), np.empty((2, 2)), np.empty((2, 2))
     _path_point(PP, t, p, pd, pdd)
     if t <= 0.0:
@@ -220,6 +224,11 @@ class PaperTrajectory:
         if np.any(far > 0.9 * pi):
             j = int(np.argmax(far))
             raise DomainError(f"the path moves q{j + 1} {far[j]:.3f} rad from q0; allowed 0.9 pi")
+
+    @property
+    def kernel_args(self):
+        """(P, PP, q0, min_sin) for :func:`reference_point`; copies."""
+        return self._P.copy(), self._PP.copy(), self._q0.copy(), self.kin.min_sin
 
     @property
     def end_angle_deg(self) -> float:

@@ -101,6 +101,15 @@ def _json_float(x: float):
     return None if math.isinf(x) else x
 
 
+def lift_time(trajectory: PaperTrajectory) -> float:
+    """When the arms take the object's weight: the end of the grasp hold.
+
+    The grippers close on the object during ``grasp``; its weight and inertia
+    load the arms from the start of phase 2 (docs/paper_readings.md).
+    """
+    return next(t1 for name, _, t1 in trajectory.phases if name == "grasp")
+
+
 def build_scenario(options: RunOptions | None = None) -> Scenario:
     """Read ``config/paper.yaml`` (merged with ``options.params``) and build."""
     options = options or RunOptions()
@@ -115,7 +124,7 @@ def build_scenario(options: RunOptions | None = None) -> Scenario:
     dt = float(data.get("sim", {}).get("dt", 1e-3))
     cc = ControllerConfig.from_scenario(data, options.controller, alpha=options.alpha,
                                         adaptation=options.adaptation, dt=dt)
-    pc = PlantConfig.from_scenario(data, attach_time=trajectory.grasp_time, dt=dt)
+    pc = PlantConfig.from_scenario(data, attach_time=lift_time(trajectory), dt=dt)
     faults = load_faults(options.faults, kappa=options.kappa, scenario=data)
     duration = trajectory.duration if options.duration is None else float(options.duration)
     if not (duration > 0 and math.isfinite(duration)):

@@ -219,6 +219,27 @@ def test_wrong_shape_names_the_argument(bad):
         MODEL.energy(np.zeros(4), bad)
 
 
+def test_fast_path_equals_validated_path_and_still_checks():
+    q, qd, tau = np.array([0.3, 2.0, 3.0, -2.0]), np.array([0.1, -0.2, 0.3, 0.4]), np.ones(4)
+    for a, b in zip(MODEL.terms(q, qd, True), MODEL.terms(list(q), tuple(qd), True)):
+        np.testing.assert_array_equal(a, b)
+    np.testing.assert_array_equal(MODEL.forward_dynamics(q, qd, tau, True),
+                                  MODEL.forward_dynamics(list(q), qd, [1] * 4, True))
+    # robot.q0 is read-only: it takes the copying path
+    np.testing.assert_array_equal(MODEL.terms(ROBOT.q0, qd)[0], MODEL.terms(ROBOT.q0.copy(), qd)[0])
+    bad = qd.copy()
+    bad[3] = np.nan
+    with pytest.raises(DomainError, match="^qd must be finite"):
+        MODEL.terms(q, bad)
+    with pytest.raises(DomainError, match="^tau must be finite"):
+        MODEL.forward_dynamics(q, qd, bad)
+
+
+def test_energy_converts_to_total():
+    e = MODEL.energy(ROBOT.q0, [0.1, 0.2, 0.3, 0.4], with_object=True)
+    assert float(e) == e.total == e.kinetic + e.potential
+
+
 def test_with_object_must_be_bool():
     with pytest.raises(DomainError, match="with_object"):
         MODEL.terms(np.zeros(4), np.zeros(4), with_object="yes")

@@ -21,8 +21,8 @@ from mcap.stream_reader import StreamReader
 from rosbags.highlevel import AnyReader, AnyReaderError
 
 from dar_control.errors import BagError, DomainError
-from dar_control.recording import (BagWriter, SignalInterrupt, TruncatedBagWarning, bench_writer, msgdefs,
-                                   qos_profile, read_config, read_messages, read_topic_arrays, recover_bag)
+from dar_control.recording import (BagWriter, TruncatedBagWarning, bench_writer, msgdefs, qos_profile,
+                                   read_config, read_messages, read_topic_arrays, recover_bag)
 from dar_control.recording import recover as recover_mod
 
 REPO = Path(__file__).resolve().parents[1]
@@ -233,6 +233,20 @@ def test_writer_errors(tmp_path):
         bag.write("/clock", msgdefs.encode_clock(0), 0)
 
 
+def test_flush_makes_messages_survive_a_crash(tmp_path):
+    bag = BagWriter(tmp_path / "f")
+    bag.add_topic("/clock", msgdefs.CLOCK)
+    for i in range(10):
+        bag.write("/clock", msgdefs.encode_clock(i), i)
+    bag.flush()
+    bag.write("/clock", msgdefs.encode_clock(10), 10)   # still in the open chunk
+    with pytest.warns(TruncatedBagWarning):            # read while open = as after a crash
+        stamps = read_topic_arrays(tmp_path / "f")["/clock"].stamp
+    np.testing.assert_array_equal(stamps, np.arange(10))
+    bag.close()
+    assert len(read_topic_arrays(tmp_path / "f")["/clock"]) == 11
+
+
 def test_torn_write_leaves_no_partial_record(tmp_path):
     """An exception inside write() (here a wrong data type, as a signal could) must not corrupt the bag."""
     with BagWriter(tmp_path / "t", chunk_size=512) as bag:
@@ -257,7 +271,8 @@ def test_fast_encoders_match_rosbags(lengths):
         lay = msgdefs.parse_joint_state(fast)
         assert lay.names == tuple(names) and lay.frame_id == frame and lay.end == len(fast)
     data = rng.normal(size=(4, 4))
-    assert msgdefs.MultiArrayEncoder((4, 4), DIMS).encode(data) == msgdefs.serialize(msgdefs.float64_multiarray(data, DIMS))
+    slow = msgdefs.serialize(msgdefs.float64_multiarray(data, DIMS))
+    assert msgdefs.MultiArrayEncoder((4, 4), DIMS).encode(data) == slow
     assert msgdefs.encode_clock(123) == msgdefs.serialize(msgdefs.clock(123))
 
 
@@ -285,6 +300,7 @@ def rclpy_msgs():
     return serialize_message, deserialize_message, JointState, Float64MultiArray, MultiArrayDimension
 
 
+@pytest.mark.ros
 @pytest.mark.parametrize("lengths", [(4, 4, 4), (1, 0, 2), (0, 1, 0), (0, 0, 0)])
 def test_cdr_rosbags_to_rclpy_and_back(rclpy_msgs, lengths):
     serialize_message, deserialize_message, JointState, Float64MultiArray, MultiArrayDimension = rclpy_msgs
@@ -305,7 +321,8 @@ def test_cdr_rosbags_to_rclpy_and_back(rclpy_msgs, lengths):
     assert lay.names == tuple(names) and [n for _, n in lay.arrays] == list(lengths)
     trimmed = msgdefs.trim_cdr(back, msgdefs.JOINT_STATE)  # padding bytes may differ (uninitialised)
     assert len(raw) - 3 <= len(trimmed) <= len(raw)
-    np.testing.assert_array_equal(msgdefs.typestore().deserialize_cdr(trimmed, msgdefs.JOINT_STATE).effort, arrays[2])
+    strict = msgdefs.typestore().deserialize_cdr(trimmed, msgdefs.JOINT_STATE)
+    np.testing.assert_array_equal(strict.effort, arrays[2])
 
     data = rng.normal(size=(4, 4))
     raw = msgdefs.MultiArrayEncoder((4, 4), DIMS).encode(data)
@@ -317,11 +334,15 @@ def test_cdr_rosbags_to_rclpy_and_back(rclpy_msgs, lengths):
     assert [(d.label, d.size, d.stride) for d in g.layout.dim] == [(d.label, d.size, d.stride) for d in f.layout.dim]
 
 
+@pytest.mark.ros
 def test_write_message_with_rclpy_messages(rclpy_msgs, tmp_path):
     """rclpy messages are trimmed to their true size so strict readers (rosbags) accept them."""
     _, _, JointState, _, _ = rclpy_msgs
+    from rclpy.duration import Duration
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
     with BagWriter(tmp_path / "r") as bag:
-        bag.add_topic("/js", msgdefs.JOINT_STATE)
+        bag.add_topic("/js", msgdefs.JOINT_STATE, qos=QoSProfile(depth=3, reliability=ReliabilityPolicy.BEST_EFFORT,
+                                                                 deadline=Duration(seconds=1.5)))
         for i in range(5):
             m = JointState(name=["a"], position=[float(i)], effort=[2.0])
             m.header.frame_id = "x"
@@ -329,8 +350,13 @@ def test_write_message_with_rclpy_messages(rclpy_msgs, tmp_path):
     with AnyReader([tmp_path / "r"]) as reader:
         got = [reader.deserialize(raw, c.msgtype).position[0] for c, _, raw in reader.messages()]
     assert got == [0.0, 1.0, 2.0, 3.0, 4.0]
+    info = yaml.safe_load((tmp_path / "r" / "metadata.yaml").read_text())["rosbag2_bagfile_information"]
+    qos = info["topics_with_message_count"][0]["topic_metadata"]["offered_qos_profiles"][0]
+    assert (qos["depth"], qos["reliability"], qos["history"]) == (3, "best_effort", "keep_last")
+    assert qos["deadline"] == {"sec": 1, "nsec": 500_000_000}
 
 
+@pytest.mark.ros
 def test_raw_subscription_bytes_are_written_unchanged(rclpy_msgs, tmp_path, monkeypatch):
     """The recorder path: rclpy raw subscription -> BagWriter.write -> rosbags."""
     monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
@@ -444,7 +470,9 @@ def test_sigkill_recovery(tmp_path):
     recovered = report.topics["/dar/joint_states"]
     assert not report.was_complete and report.corrupt_chunks == 0
     assert recovered >= 0.99 * written, (recovered, written)
-    assert recovered == len(partial) and report.last_log_time_ns == 1_000_000 * (recovered - 1)
+    clocks = report.topics["/clock"]                  # a Clock precedes each JointState: one more at most
+    assert recovered == len(partial) and clocks - recovered in (0, 1)
+    assert report.last_log_time_ns == 1_000_000 * (clocks - 1)
     with AnyReader([dst]) as reader:
         counts = {c.topic: c.msgcount for c in reader.connections}
         assert counts["/dar/joint_states"] == recovered

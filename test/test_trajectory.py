@@ -7,7 +7,7 @@ import pytest
 from dar_control.errors import ConfigError, DimensionError, DomainError
 from dar_control.kinematics import DualArmKinematics
 from dar_control.params import RobotParams, load_yaml
-from dar_control.trajectory import PathParams, PaperTrajectory
+from dar_control.trajectory import PathParams, PaperTrajectory, reference_point
 
 ROBOT = RobotParams.from_dict(load_yaml()["robot"])
 RAW = load_yaml()["trajectory"]
@@ -147,6 +147,15 @@ def test_sample_many_equals_sample():
     for n, t in enumerate(times):
         for a, b in zip(TRAJ.sample(t), many):
             np.testing.assert_allclose(b[n], a, rtol=0, atol=1e-12)
+
+
+def test_kernel_equals_sample():
+    P, PP, q0, min_sin = TRAJ.kernel_args
+    out = np.empty((3, 4))
+    for t in (0.0, 0.7, 2.5, 3.9, 6.0):
+        assert reference_point(P, PP, q0, t, min_sin, out[0], out[1], out[2]) == 0
+        np.testing.assert_array_equal(out, np.stack(TRAJ.sample(t)))
+    assert reference_point(P, PP, q0, float("nan"), min_sin, out[0], out[1], out[2]) != 0
 
 
 # --- geometry -------------------------------------------------------------------------------------

@@ -14,7 +14,14 @@ from dar_control.recording import msgdefs
 from dar_control.recording.bag import (ARRAY_TYPES, CONFIG_RECORD, BagWriter, Scan, SignalInterrupt, TopicArrays,
                                        TruncatedBagWarning, bench_writer, mcap_files, qos_profile,
                                        raise_on_signals, read_config, read_messages, read_topic_arrays)
-from dar_control.recording.recover import RecoveryReport, recover_bag
+
+
+def __getattr__(name: str):  # recover is imported lazily so `python -m dar_control.recording.recover` runs clean
+    if name in ("RecoveryReport", "recover_bag"):
+        from dar_control.recording import recover
+        return getattr(recover, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
 
 __all__ = [
     "ARRAY_TYPES", "CONFIG_RECORD", "BagWriter", "RecoveryReport", "Scan", "SignalInterrupt", "TopicArrays",

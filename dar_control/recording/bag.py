@@ -91,8 +91,12 @@ def raise_on_signals(signums: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -
 
     Default SIGTERM kills Python without unwinding; inside this context a
     ``with BagWriter(...)`` block finalises the bag on either signal.  Main
-    thread only (a ``signal.signal`` rule).  With rclpy, call
-    ``rclpy.init(signal_handler_options=SignalHandlerOptions.NO)`` first.
+    thread only (a ``signal.signal`` rule).  ROS nodes do not need it: rclpy's
+    own handlers end ``spin()`` on both signals and the node's ``finally``
+    closes the bag.  The exception may land anywhere, also inside
+    ``BagWriter.write`` (a message is committed by one list append, chunk
+    flushes and ``close`` run with the signals blocked), so nothing torn is
+    written.
     """
     def handler(signum: int, frame: Any) -> None:
         raise SignalInterrupt(signum)
@@ -311,13 +315,15 @@ class BagWriter:
 
     # ------------------------------------------------------------------ setup
     def _emit(self, data: bytes | memoryview) -> None:
+        """Unbuffered write of whole records: a SIGKILL after this keeps them (page cache)."""
         view = memoryview(data)
-        try:
-            while view:
-                view = view[os.write(self._fd, view):]
-        except OSError as exc:
-            raise BagError(f"writing {self.mcap_path}: {exc}") from exc
-        self._pos += len(data)
+        with _signals_blocked():  # no exception between partial os.write calls
+            try:
+                while view:
+                    view = view[os.write(self._fd, view):]
+            except OSError as exc:
+                raise BagError(f"writing {self.mcap_path}: {exc}") from exc
+            self._pos += len(data)
 
     def _check_open(self) -> None:
         if self._closed:
@@ -374,7 +380,12 @@ class BagWriter:
     # ------------------------------------------------------------------ hot path
     def write(self, topic: str, data: bytes | bytearray | memoryview, log_time_ns: int,
               publish_time_ns: int | None = None) -> None:
-        """Append one serialized (CDR) message; ``data`` is written unchanged."""
+        """Append one serialized (CDR) message; ``data`` is written unchanged.
+
+        Times are integer nanoseconds (``publish_time_ns`` defaults to the log
+        time).  The message reaches the file when its chunk fills, on
+        :meth:`flush` or on :meth:`close`.
+        """
         with self._lock:
             cid = self._ids.get(topic)
             if cid is None:
@@ -414,6 +425,12 @@ class BagWriter:
         if msgtype != top.msgtype:
             raise DomainError(f"topic {topic!r} carries {top.msgtype}, got a {msgtype}")
         self.write(topic, data, log_time_ns, publish_time_ns)
+
+    def flush(self) -> None:
+        """Write the open chunk now (e.g. from a 1 s timer: bounds what a SIGKILL can lose in time)."""
+        with self._lock:
+            self._check_open()
+            self._flush_chunk()
 
     def _flush_chunk(self) -> None:
         idx = self._idx
@@ -542,11 +559,12 @@ class BagWriter:
         self.close()
 
     def __del__(self) -> None:
-        if not self._closed and self._fd >= 0:
-            warnings.warn(f"BagWriter({self.path}) was not closed; the file has no footer", ResourceWarning,
-                          stacklevel=1)
-            with contextlib.suppress(OSError):
+        if not self._closed and self._fd >= 0:  # not finalised on purpose: a half-done close could corrupt
+            self._closed = True
+            with contextlib.suppress(Exception):
                 os.close(self._fd)
+                warnings.warn(f"BagWriter({self.path}) was never closed; recover it with dar-bag-recover",
+                              ResourceWarning, stacklevel=1)
 
 
 def _version() -> str:

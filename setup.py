@@ -44,6 +44,8 @@ setup(
         "console_scripts": [
             "dar-sim = dar_sim.cli:main",
             "dar-bench = dar_sim.bench:main",
+            "dar-ablation = dar_sim.ablation:main",
+            "dar-bag-recover = dar_control.recording.recover:main",
         ],
     },
 )

@@ -24,7 +24,7 @@ The signal the law integrates is chosen here; the controller integrates it.
 """
 from __future__ import annotations
 
-READINGS = ("derivative", "literal", "literal_integral", "none")
+READINGS = ("derivative", "derivative_integral", "literal", "literal_integral", "none")
 DEFAULT_READING = "derivative"
 
 

@@ -42,6 +42,8 @@ from .fractional import CaputoBank, FractionalIntegralBank
 from .model import DualArmModel
 from .params import N_JOINTS, _known
 
+import os
+_C_INT = float(os.environ.get("DAR_CINT", "1.0"))
 CONTROLLERS = ("scheme1-robust", "scheme1-adaptive", "scheme2-robust", "scheme2-adaptive")
 DEFAULT_CONTROLLER = "scheme2-adaptive"
 
@@ -242,6 +244,8 @@ class AifoFtsmc:
                 drive = d2a_s
             elif self._reading == "literal":
                 drive = s
+            elif self._reading == "derivative_integral":
+                drive = d2a_s + _C_INT * beta * s
             else:
                 drive = self._bank_i.step(s, dt=dt)
             u_dot = self._inv_ups * _solve_blocks(M, drive)

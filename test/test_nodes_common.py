@@ -221,7 +221,8 @@ def test_reject_counter_never_raises_and_wraps_validators():
 def test_qos_choices():
     assert STATE_QOS.reliability == ReliabilityPolicy.RELIABLE and STATE_QOS.depth == 10
     # rclpy's TimeSource subscribes /clock best effort, depth 1: a reliable publisher reaches it.
-    assert qos_check_compatible(CLOCK_PUB_QOS, CLOCK_SUB_QOS)[0] == QoSCompatibility.OK
+    # (WARNING, not OK: both leave liveliness at system_default, which the check cannot judge)
+    assert qos_check_compatible(CLOCK_PUB_QOS, CLOCK_SUB_QOS)[0] != QoSCompatibility.ERROR
     best_effort = QoSProfile(depth=10, reliability=ReliabilityPolicy.BEST_EFFORT)
     assert qos_check_compatible(best_effort, STATE_QOS)[0] == QoSCompatibility.ERROR
     assert set(TOPICS) >= {"reference", "joint_states", "effort_command", "effort_applied",

@@ -535,17 +535,18 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
              executor: str | None = None, *, flush_timeout_s: float = 1.0) -> int:
     """The Jazzy ``main()`` idiom with a safety hook; returns the process exit code.
 
-    ``rclpy.init`` (without rclpy's signal handlers) → ``node_factory()`` →
-    spin until SIGINT, SIGTERM or :func:`request_stop` → ``node.on_exit()`` if
-    defined (the zero-torque action; the context is still valid, so it may
-    publish), bounded wait for reliable publishers' acks → destroy node →
+    ``rclpy.init`` (without rclpy's signal handlers) → ``node_factory()`` (a
+    node, or a list of nodes sharing one executor) → spin until SIGINT,
+    SIGTERM or :func:`request_stop` → ``node.on_exit()`` where defined (the
+    zero-torque action; the context is still valid, so it may publish) and a
+    bounded wait for reliable publishers' acks → destroy nodes →
     ``rclpy.try_shutdown()``.
 
     Exit codes: 0 after a signal or ``request_stop()``; 2 for a start-up error
-    (a DarError such as ConfigError, or an rclpy parameter exception, from the
-    factory; printed to stderr as one line naming the parameter); 1 for an
-    exception while spinning or in on_exit (traceback printed).
-    Usage: ``def main(args=None): return run_node(ControllerNode, args)``.
+    (bad ``args``/executor, or a DarError such as ConfigError or an rclpy
+    parameter exception from the factory), printed to stderr as one line that
+    names the parameter; 1 for an exception while spinning or in on_exit
+    (traceback printed). Usage: ``def main(args=None): return run_node(ControllerNode, args)``.
     """
     global _ACTIVE_STOP
     prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "dar node"
@@ -556,17 +557,20 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
         print(f"{prog}: start-up error: {_one_line(err)}", file=sys.stderr, flush=True)
         return EXIT_CONFIG
     stop = _ACTIVE_STOP = _StopSignal()
-    node = exe = None
+    nodes: list[Any] = []
+    exe = None
     code = EXIT_OK
     try:
         try:
-            node = node_factory()
+            made = node_factory()
+            nodes = list(made) if isinstance(made, (list, tuple)) else [made]
         except (DarError, ParameterException) as err:
             print(f"{prog}: start-up error: {_one_line(err)}", file=sys.stderr, flush=True)
             code = EXIT_CONFIG
         else:
             exe = make_executor(kind)
-            exe.add_node(node)
+            for node in nodes:
+                exe.add_node(node)
             spin_until_done(exe, stop.future)
             code = stop.exit_code
     except (KeyboardInterrupt, ExternalShutdownException):
@@ -577,7 +581,7 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
     finally:
         stop.restore()
         _ACTIVE_STOP = None
-        if node is not None:
+        for node in nodes:
             on_exit = getattr(node, "on_exit", None)
             if callable(on_exit):
                 try:
@@ -586,8 +590,9 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
                 except Exception:
                     traceback.print_exc()
                     code = code or EXIT_ERROR
-            if exe is not None:
-                exe.shutdown()
+        if exe is not None:
+            exe.shutdown()
+        for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -1,0 +1,266 @@
+"""Bare ROS 2 baselines on this machine: what the transport and executors cost
+with no control work, to read the node-graph figures against (DESIGN §9: the
+VM stalls now and then, so realtime figures need a bare run beside them).
+
+- :func:`bare_ring_steps_per_s` — a ring of ``n_procs`` rclpy processes
+  passing one Float64MultiArray token (4 values, like a command); a *step* is
+  one full lap, the lockstep analogue of planner → controller → fault
+  injector → plant. ``in_process=True`` puts all ring nodes in one process
+  and one executor.
+- :func:`bare_loop_on_time_fraction` — a publisher timer at ``rate_hz`` and a
+  subscriber in another process measuring inter-arrival times. A tick is *on
+  time* when its interval is within ±``tolerance`` (default 20 %) of the ideal
+  period; the same figure is given for the publisher's send times.
+
+Every process runs through :func:`dar_control.nodes.common.run_node` (so the
+figures include our spinning and signal handling), on a freshly leased
+ROS_DOMAIN_ID with LOCALHOST discovery. Run ``python bench/ros_baselines.py
+all`` (or ``ring`` / ``loop``, ``--executor events|single|both``); each
+function returns a dict of figures.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+HERE = Path(__file__).resolve()
+EXECUTORS = ("events", "single")
+
+
+# ----------------------------------------------------------------- parent side
+def _run_members(members: list[list[str]], result_path: Path, timeout_s: float,
+                 leader: int = 0) -> dict[str, Any]:
+    """Start member processes, wait for the leader to exit, stop the rest."""
+    from dar_control.nodes.common import DomainLease, ros_env_vars
+    with DomainLease() as lease, tempfile.TemporaryDirectory(prefix="dar_bench_") as logs:
+        env = ros_env_vars(lease.domain_id)
+        env["ROS_LOG_DIR"] = logs
+        procs = [subprocess.Popen([sys.executable, str(HERE), *m], env=env, stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
+                 for m in members]
+        try:
+            try:
+                procs[leader].wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                pass
+        finally:
+            outputs = []
+            for p in procs:
+                for sig, t in ((signal.SIGINT, 5.0), (signal.SIGKILL, 5.0)):
+                    if p.poll() is None:
+                        p.send_signal(sig)
+                        try:
+                            p.wait(t)
+                        except subprocess.TimeoutExpired:
+                            continue
+                outputs.append(p.communicate()[0].decode(errors="replace"))
+        if not result_path.exists():
+            raise RuntimeError(f"benchmark leader produced no result within {timeout_s} s; "
+                               f"outputs:\n" + "\n---\n".join(outputs))
+        res = json.loads(result_path.read_text())
+        res["domain_id"] = lease.domain_id
+        return res
+
+
+def bare_ring_steps_per_s(n_procs: int = 4, steps: int = 3000, executor: str = "events",
+                          warmup: int = 200, in_process: bool = False,
+                          timeout_s: float = 180.0) -> dict[str, Any]:
+    """Laps per second of a token around a ring of ``n_procs`` nodes (no work)."""
+    with tempfile.TemporaryDirectory(prefix="dar_ring_") as tmp:
+        out = Path(tmp) / "ring.json"
+        common = ["--n", str(n_procs), "--steps", str(steps), "--warmup", str(warmup),
+                  "--executor", executor, "--out", str(out)]
+        if in_process:
+            members = [["_ring_all", *common]]
+        else:
+            members = [["_ring", "--index", str(i), *common] for i in range(n_procs)]
+        t0 = time.monotonic()
+        res = _run_members(members, out, timeout_s)
+        res["wall_s"] = round(time.monotonic() - t0, 2)
+        return res
+
+
+def bare_loop_on_time_fraction(rate_hz: float, duration_s: float = 5.0, executor: str = "events",
+                               tolerance: float = 0.2, timeout_s: float = 60.0) -> dict[str, Any]:
+    """On-time fraction of a bare two-process timer loop at ``rate_hz``."""
+    with tempfile.TemporaryDirectory(prefix="dar_loop_") as tmp:
+        out = Path(tmp) / "loop.json"
+        args = ["--rate", str(rate_hz), "--executor", executor]
+        members = [["_loop_sub", *args, "--duration", str(duration_s), "--tolerance", str(tolerance),
+                    "--out", str(out)],
+                   ["_loop_pub", *args]]
+        return _run_members(members, out, timeout_s + duration_s)
+
+
+# ----------------------------------------------------------------- member side
+TOKEN_SIZE = 4
+
+
+def _ring_nodes(n: int, indices: list[int], steps: int, warmup: int, out: str) -> list[Any]:
+    from rclpy.node import Node
+    from std_msgs.msg import Float64MultiArray
+    from dar_control.nodes.common import STATE_QOS, request_stop
+
+    class Member(Node):
+        def __init__(self, i: int):
+            super().__init__(f"ring_{i}")
+            self.pub = self.create_publisher(Float64MultiArray, f"/bench/ring_{(i + 1) % n}", STATE_QOS)
+            self.create_subscription(Float64MultiArray, f"/bench/ring_{i}",
+                                     self.on_token if i else self.on_lap, STATE_QOS)
+            if i == 0:
+                self.gen, self.laps, self.t = 0, 0, []
+                self.kicked = time.monotonic()
+                self.create_timer(0.2, self.kick)
+
+        def on_token(self, msg: Any) -> None:
+            self.pub.publish(msg)
+
+        def kick(self) -> None:
+            # (Re)start the token until a lap completes: messages published before
+            # every link of the ring matched are lost (volatile). Tokens of an older
+            # generation are dropped in on_lap, so at most one circulates.
+            if self.laps == 0 and time.monotonic() - self.kicked > 0.3:
+                self.gen += 1
+                self.kicked = time.monotonic()
+                self.pub.publish(Float64MultiArray(data=[float(self.gen), 0.0, 0.0, 0.0]))
+
+        def on_lap(self, msg: Any) -> None:
+            if int(msg.data[0]) != self.gen:
+                return
+            self.laps += 1
+            self.t.append(time.perf_counter_ns())
+            if self.laps == warmup + steps:
+                t = np.array(self.t[warmup - 1:], dtype=np.int64)
+                lap = np.diff(t) / 1e3
+                Path(out).write_text(json.dumps({
+                    "n_procs": n if len(indices) == 1 else 1, "nodes": n, "steps": steps,
+                    "steps_per_s": round(steps / ((t[-1] - t[0]) / 1e9), 1),
+                    "lap_p50_us": round(float(np.percentile(lap, 50)), 1),
+                    "lap_p99_us": round(float(np.percentile(lap, 99)), 1),
+                    "lap_max_ms": round(float(lap.max()) / 1e3, 2)}))
+                request_stop()
+                return
+            self.pub.publish(Float64MultiArray(data=[float(self.gen), float(self.laps), 0.0, 0.0]))
+
+    return [Member(i) for i in indices]
+
+
+def _member_ring(a: argparse.Namespace, all_in_one: bool) -> int:
+    from dar_control.nodes.common import run_node
+    indices = list(range(a.n)) if all_in_one else [a.index]
+    return run_node(lambda: _ring_nodes(a.n, indices, a.steps, a.warmup, a.out), [], a.executor)
+
+
+def _member_loop_pub(a: argparse.Namespace) -> int:
+    from rclpy.node import Node
+    from std_msgs.msg import Float64MultiArray
+    from dar_control.nodes.common import STATE_QOS, run_node
+
+    class Pub(Node):
+        def __init__(self) -> None:
+            super().__init__("loop_pub")
+            self.seq = 0
+            self.pub = self.create_publisher(Float64MultiArray, "/bench/loop", STATE_QOS)
+            self.create_timer(1.0 / a.rate, self.tick)
+
+        def tick(self) -> None:
+            self.seq += 1
+            self.pub.publish(Float64MultiArray(data=[float(self.seq), time.monotonic(), 0.0, 0.0]))
+
+    return run_node(Pub, [], a.executor)
+
+
+def _on_time(intervals: np.ndarray, period: float, tol: float) -> float:
+    return float(np.mean(np.abs(intervals - period) <= tol * period)) if intervals.size else 0.0
+
+
+def _member_loop_sub(a: argparse.Namespace) -> int:
+    from rclpy.node import Node
+    from std_msgs.msg import Float64MultiArray
+    from dar_control.nodes.common import STATE_QOS, request_stop, run_node
+    period = 1.0 / a.rate
+
+    class Sub(Node):
+        def __init__(self) -> None:
+            super().__init__("loop_sub")
+            self.arrive: list[float] = []
+            self.sent: list[float] = []
+            self.seq: list[float] = []
+            self.create_subscription(Float64MultiArray, "/bench/loop", self.on_msg, STATE_QOS)
+
+        def on_msg(self, msg: Any) -> None:
+            now = time.monotonic()
+            self.arrive.append(now)
+            self.seq.append(msg.data[0])
+            self.sent.append(msg.data[1])
+            if now - self.arrive[0] >= a.duration:
+                self.report()
+                request_stop()
+
+        def report(self) -> None:
+            arr, sent, seq = (np.array(x) for x in (self.arrive, self.sent, self.seq))
+            ia, isend = np.diff(arr), np.diff(sent)
+            lat = (arr - sent) * 1e6
+            Path(a.out).write_text(json.dumps({
+                "rate_hz": a.rate, "tolerance": a.tolerance, "duration_s": round(arr[-1] - arr[0], 3),
+                "received": int(arr.size), "lost": int(seq[-1] - seq[0] + 1 - seq.size),
+                "achieved_hz": round((arr.size - 1) / (arr[-1] - arr[0]), 1),
+                "on_time_fraction": round(_on_time(ia, period, a.tolerance), 4),
+                "send_on_time_fraction": round(_on_time(isend, period, a.tolerance), 4),
+                "interval_p50_us": round(float(np.percentile(ia, 50)) * 1e6, 1),
+                "interval_p99_us": round(float(np.percentile(ia, 99)) * 1e6, 1),
+                "max_gap_ms": round(float(ia.max()) * 1e3, 2),
+                "latency_p50_us": round(float(np.percentile(lat, 50)), 1),
+                "latency_p99_us": round(float(np.percentile(lat, 99)), 1)}))
+
+    return run_node(Sub, [], a.executor)
+
+
+# ------------------------------------------------------------------------- CLI
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("what", choices=["ring", "ring_inproc", "loop", "all",
+                                     "_ring", "_ring_all", "_loop_pub", "_loop_sub"])
+    ap.add_argument("--executor", default="both", help="events, single or both")
+    ap.add_argument("--n", type=int, default=4)
+    ap.add_argument("--index", type=int, default=0)
+    ap.add_argument("--steps", type=int, default=3000)
+    ap.add_argument("--warmup", type=int, default=200)
+    ap.add_argument("--rate", type=float, nargs="+", default=[500.0, 1000.0])
+    ap.add_argument("--duration", type=float, default=5.0)
+    ap.add_argument("--tolerance", type=float, default=0.2)
+    ap.add_argument("--out", default="")
+    a = ap.parse_args(argv)
+    if a.what.startswith("_"):
+        if a.what in ("_loop_pub", "_loop_sub"):
+            a.rate = a.rate[0]
+        return {"_ring": lambda: _member_ring(a, False), "_ring_all": lambda: _member_ring(a, True),
+                "_loop_pub": lambda: _member_loop_pub(a), "_loop_sub": lambda: _member_loop_sub(a)}[a.what]()
+    executors = EXECUTORS if a.executor == "both" else (a.executor,)
+    for ex in executors:
+        if a.what in ("ring", "all"):
+            print(json.dumps({"bench": "bare_ring", "executor": ex,
+                              **bare_ring_steps_per_s(a.n, a.steps, ex, a.warmup)}), flush=True)
+        if a.what in ("ring_inproc", "all"):
+            print(json.dumps({"bench": "bare_ring_inproc", "executor": ex,
+                              **bare_ring_steps_per_s(a.n, a.steps, ex, a.warmup, in_process=True)}),
+                  flush=True)
+        if a.what in ("loop", "all"):
+            for rate in a.rate:
+                print(json.dumps({"bench": "bare_loop", "executor": ex,
+                                  **bare_loop_on_time_fraction(rate, a.duration, ex, a.tolerance)}),
+                      flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -64,7 +64,7 @@ faults:
 
 disturbance:
   # Bounded disturbance D(t) = amplitude * sin(2 pi f t + phase), per joint.
-  amplitude: [0.005, 0.005, 0.005, 0.005]   # [N m]
+  amplitude: [0.0, 0.0, 0.0, 0.0]   # [N m]; the paper simulates none (config/disturbed.yaml adds one)
   frequency: [0.5, 0.7, 0.6, 0.8]           # [Hz]
 
 sim:

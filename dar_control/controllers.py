@@ -30,20 +30,21 @@ returns the last torque unchanged (no state change).
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Any, Mapping
 
+import numba
 import numpy as np
 
 from . import validate as v
 from .adaptation import DEFAULT_READING, check_reading
 from .errors import ConfigError, DomainError
+from ._soe import caputo_tick
 from .fractional import CaputoBank, FractionalIntegralBank
-from .model import DualArmModel
+from .model import DualArmModel, dynamics_terms
 from .params import N_JOINTS, _known
 
-import os
-_C_INT = float(os.environ.get("DAR_CINT", "1.0"))
 CONTROLLERS = ("scheme1-robust", "scheme1-adaptive", "scheme2-robust", "scheme2-adaptive")
 DEFAULT_CONTROLLER = "scheme2-adaptive"
 
@@ -154,10 +155,23 @@ class ControllerOutput:
     saturated: np.ndarray    # bool per joint
 
 
+_READING_CODE = {"none": 0, "derivative": 1, "derivative_integral": 2, "literal": 3, "literal_integral": 4}
+_ARG_NAMES = ("q", "qdot", "q_d", "qdot_d", "qddot_d")
+
+# Rows of the packed parameter matrix (4 columns, one per joint) ...
+_BETA, _GAMMA, _LAM, _KEPS, _INVUPS, _LIM = range(6)
+# ... and of the packed state (8 columns; joint rows use the first 4).
+_S, _SDOT, _UHAT, _TAU, _E, _SAT, _PREV_E, _PREV_W, _WBUF, _DOUT, _DAE, _DRIVE = range(12)
+
+
 class AifoFtsmc:
     """One controller instance: fixed config + model, explicit mutable state.
 
-    ``step`` is the only mutator; ``reset`` returns to t = 0.
+    ``step`` is the only mutator; ``reset`` returns to t = 0. A tick is one
+    compiled kernel (:func:`_tick`) over packed arrays: the parameters
+    ``_par`` (rows beta, gamma, lambda, K/eps, 1/Upsilon, torque limit) and
+    the state ``_st`` (rows s, s_dot, Û, T, e, saturated, the banks' last
+    inputs and scratch), plus the two SOE banks' arrays.
     """
 
     def __init__(self, model: DualArmModel, config: ControllerConfig):
@@ -165,110 +179,181 @@ class AifoFtsmc:
         self.config = config
         g = config.gains
         a = config.alpha
-        self._beta = np.array(g.beta)
-        self._K_eps = g.K / g.epsilon
-        self._inv_ups = 1.0 / g.Upsilon
-        self._lim = np.array(config.torque_limit)
-        self._reading = config.adaptation
-        # D^α e (4) and D^{1-α} of [w_dot, s_dot] (8): two fused banks (the
-        # second needs s_dot, which needs the first).
-        self._bank_e = CaputoBank(np.full(N_JOINTS, a), config.dt, horizon=config.horizon)
-        self._bank_w = CaputoBank(np.full(2 * N_JOINTS, 1.0 - a), config.dt, horizon=config.horizon)
-        self._bank_i = (FractionalIntegralBank(np.full(N_JOINTS, 2.0 - a), config.dt, horizon=config.horizon)
-                        if self._reading == "literal_integral" else None)
-        self._wbuf = np.zeros(2 * N_JOINTS)
+        n = N_JOINTS
+        self._P = model.P
+        self._par = np.zeros((6, n))
+        self._par[_BETA] = g.beta
+        self._par[_GAMMA] = 0.0 if g.gamma is None else g.gamma
+        self._par[_LAM] = 0.0 if g.lam is None else g.lam
+        self._par[_KEPS] = g.K / g.epsilon
+        self._par[_INVUPS] = 1.0 / g.Upsilon
+        self._par[_LIM] = config.torque_limit
+        self._sc = np.array([config.scheme, _READING_CODE[config.adaptation], g.zeta1, g.zeta2, g.epsilon],
+                            dtype=float)
+        # D^alpha e (4 channels) and D^{1-alpha} of [w_dot, s_dot] (8): two fused
+        # banks, the second needs s_dot, which needs the first.
+        self._bank_e = CaputoBank(np.full(n, a), config.dt, horizon=config.horizon)
+        self._bank_w = CaputoBank(np.full(2 * n, 1.0 - a), config.dt, horizon=config.horizon)
+        self._bank_i = (FractionalIntegralBank(np.full(n, 2.0 - a), config.dt, horizon=config.horizon)
+                        if config.adaptation == "literal_integral" else None)
+        self._mcg = np.zeros((9, n))          # rows 0-3 M, 4-7 C, 8 G
+        self._st = np.zeros((12, 2 * n))
         self.reset()
 
     def reset(self) -> None:
-        self._bank_e.reset()
-        self._bank_w.reset()
+        n = N_JOINTS
         if self._bank_i is not None:
             self._bank_i.reset()
+        self._st.fill(0.0)
         self._first = True
-        self.s = np.zeros(N_JOINTS)
-        self._sdot_prev = np.zeros(N_JOINTS)
-        self.U_hat = np.zeros(N_JOINTS)
-        self.last = ControllerOutput(np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(N_JOINTS),
-                                     np.zeros(N_JOINTS), np.zeros(N_JOINTS, dtype=bool))
+        self._dt_k = None
+        st = self._st
+        self.s, self.U_hat, self._tau, self._e = st[_S, :n], st[_UHAT, :n], st[_TAU, :n], st[_E, :n]
+        self._sat_row = st[_SAT, :n]
+        self.last = ControllerOutput(self._tau, self._e, self.s, self.U_hat, self._sat_row)
 
     def step(self, q, qdot, q_d, qdot_d, qddot_d, dt: float | None = None) -> np.ndarray:
         """Torque command for the measured state and the reference point.
 
         Parameters are (4,) arrays [rad, rad/s, rad/s²]; ``dt`` [s] is the time
-        since the previous call (None: the nominal period).
+        since the previous call (None: the nominal period). Returns the
+        saturated torque [N m]; :attr:`last` holds e, s, Û and the saturation
+        flags (1.0 = saturated) of this step: views of the controller's state,
+        overwritten by the next step (copy them to keep them).
         """
         dt = self.config.dt if dt is None else float(dt)
-        if not dt >= 0.0:
+        if not dt >= 0.0 or dt == math.inf:
             raise DomainError(f"dt = {dt!r} is out of range; allowed [0, inf) s")
-        q = v.finite_array("q", q, (N_JOINTS,))
-        qdot = v.finite_array("qdot", qdot, (N_JOINTS,))
-        q_d = v.finite_array("q_d", q_d, (N_JOINTS,))
-        qdot_d = v.finite_array("qdot_d", qdot_d, (N_JOINTS,))
-        qddot_d = v.finite_array("qddot_d", qddot_d, (N_JOINTS,))
+        if not (_ok(q) and _ok(qdot) and _ok(q_d) and _ok(qdot_d) and _ok(qddot_d)):
+            q, qdot, q_d, qdot_d, qddot_d = (v.finite_array(name, x, (N_JOINTS,)) for name, x in
+                                             zip(_ARG_NAMES, (q, qdot, q_d, qdot_d, qddot_d)))
         if dt == 0.0 and not self._first:
-            return self.last.torque
-        return self._step(q, qdot, q_d, qdot_d, qddot_d, dt)
-
-    def _step(self, q, qdot, q_d, qdot_d, qddot_d, dt):
-        g = self.config.gains
-        beta = self._beta
-        e = q - q_d
-        ed = qdot - qdot_d
+            return self._tau
         first = self._first
-        da_e = self._bank_e.step(e, dt=None if first else dt)
-        sdot = da_e + beta * e
-        if self.config.scheme == 2:
-            e_pow = e ** (g.zeta2 - 1)
-            sdot += g.gamma * e_pow * e
-        if first:
-            s = np.zeros(N_JOINTS)
-        else:
-            s = self.s + 0.5 * dt * (sdot + self._sdot_prev)
-        inside = np.abs(s) < g.epsilon
-        # d/dt of the bracket w of eq. 22/36, analytic in e_dot and s_dot.
-        layer = np.where(inside, self._K_eps, 0.0)
-        if self.config.scheme == 2:
-            w_dot = beta * ed + (g.zeta2 * g.gamma * e_pow) * ed + (beta + layer) * sdot
-        else:
-            abs_s = np.maximum(np.abs(s), g.epsilon)
-            slope = np.where(inside, g.epsilon ** (g.zeta1 - 1.0), g.zeta1 * abs_s ** (g.zeta1 - 1.0))
-            w_dot = beta * ed + (beta + g.lam * slope + layer) * sdot
-        self._wbuf[:N_JOINTS] = w_dot
-        self._wbuf[N_JOINTS:] = sdot
-        d = self._bank_w.step(self._wbuf, dt=None if first else dt)
-        d2a_w = d[:N_JOINTS]          # D^{2-α} w
-        d2a_s = d[N_JOINTS:]          # D^{2-α} s
-        M, C, G = self.model.terms(q, qdot)
-        if self._reading != "none" and not first:
-            if self._reading == "derivative":
-                drive = d2a_s
-            elif self._reading == "literal":
-                drive = s
-            elif self._reading == "derivative_integral":
-                drive = d2a_s + _C_INT * beta * s
-            else:
-                drive = self._bank_i.step(s, dt=dt)
-            u_dot = self._inv_ups * _solve_blocks(M, drive)
-            # conditional integration: no adaptation on a saturated joint
-            self.U_hat = self.U_hat + dt * np.where(self.last.saturated, 0.0, u_dot)
-        elif self._reading == "literal_integral":
-            self._bank_i.step(s)
-        tau = M @ (qddot_d - d2a_w) + C @ qdot + G - self.U_hat
-        sat = np.abs(tau) > self._lim
-        tau = np.clip(tau, -self._lim, self._lim)
-        self.s = s
-        self._sdot_prev = sdot
+        if first or dt != self._dt_k:     # decay factors follow the step size
+            self._ke = self._bank_e.kernel_arrays(dt, first)
+            self._kw = self._bank_w.kernel_arrays(dt, first)
+            self._dt_k = dt
+        (Ye, Ee, Be, _), (Yw, Ew, Bw, _) = self._ke, self._kw
+        if self._bank_i is None:
+            bad = _tick(self._P, self._par, self._sc, self._st, self._mcg, q, qdot, q_d, qdot_d, qddot_d,
+                        Ye, Ee, Be, Yw, Ew, Bw, dt, first)
+        else:   # literal_integral: I^{2-alpha} s from the (Python) integral bank
+            bad = _surface(self._par, self._sc, self._st, q, qdot, q_d, qdot_d, Ye, Ee, Be, Yw, Ew, Bw, dt, first)
+            if bad < 0:
+                self._st[_DRIVE, :N_JOINTS] = self._bank_i.step(self.s, dt=None if first else dt)
+                _torque(self._P, self._par, self._sc, self._st, self._mcg, q, qdot, qddot_d, dt, first)
+        if bad >= 0:
+            raise DomainError(f"{_ARG_NAMES[bad]} must be finite; got "
+                              f"{np.asarray((q, qdot, q_d, qdot_d, qddot_d)[bad]).tolist()}")
         self._first = False
-        self.last = ControllerOutput(tau, e, s, self.U_hat.copy(), sat)
-        return tau
+        return self._tau
 
 
-def _solve_blocks(M: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """M^{-1} x for the block-diagonal (2x2, 2x2) inertia matrix."""
-    out = np.empty(N_JOINTS)
-    for i in (0, 2):
-        a, b, c, d = M[i, i], M[i, i + 1], M[i + 1, i], M[i + 1, i + 1]
-        det = a * d - b * c
-        out[i] = (d * x[i] - b * x[i + 1]) / det
-        out[i + 1] = (a * x[i + 1] - c * x[i]) / det
-    return out
+def _ok(x) -> bool:
+    return type(x) is np.ndarray and x.shape == (N_JOINTS,) and x.dtype == np.float64
+
+
+@numba.njit(cache=True)
+def _tick(P, par, sc, st, mcg, q, qdot, q_d, qdot_d, qddot_d, Ye, Ee, Be, Yw, Ew, Bw, dt, first):
+    """One controller tick. Returns -1, or the index of the first non-finite input."""
+    bad = _surface(par, sc, st, q, qdot, q_d, qdot_d, Ye, Ee, Be, Yw, Ew, Bw, dt, first)
+    if bad < 0:
+        for i in range(qddot_d.shape[0]):
+            if not math.isfinite(qddot_d[i]):
+                return 4
+        _torque(P, par, sc, st, mcg, q, qdot, qddot_d, dt, first)
+    return bad
+
+
+@numba.njit(cache=True)
+def _surface(par, sc, st, q, qdot, q_d, qdot_d, Ye, Ee, Be, Yw, Ew, Bw, dt, first):
+    """e, s (eq. 23/37) and the fractional terms D^{2-α} w, D^{2-α} s of one tick.
+
+    ``w`` is the bracket of eq. 22/36; its derivative is analytic in e_dot and
+    s_dot, so D^{2-α} w = D^{1-α} w_dot needs no differencing of w.
+    """
+    n = q.shape[0]
+    for k, x in enumerate((q, qdot, q_d, qdot_d)):
+        for i in range(n):
+            if not math.isfinite(x[i]):
+                return k
+    scheme, zeta1, zeta2, eps = sc[0], sc[2], sc[3], sc[4]
+    e, dae, pe = st[_E, :n], st[_DAE, :n], st[_PREV_E, :n]
+    wbuf, dout, pw = st[_WBUF], st[_DOUT], st[_PREV_W]
+    for i in range(n):
+        e[i] = q[i] - q_d[i]
+    if first:
+        for i in range(n):
+            pe[i] = e[i]
+            dae[i] = 0.0
+    else:
+        caputo_tick(Ye, Ee, Be, e, pe, dae)
+    for i in range(n):
+        beta, gamma, lam, keps = par[_BETA, i], par[_GAMMA, i], par[_LAM, i], par[_KEPS, i]
+        ed = qdot[i] - qdot_d[i]
+        sdot = dae[i] + beta * e[i]
+        e_pow = 0.0
+        if scheme == 2.0:
+            e_pow = e[i] ** (zeta2 - 1.0)
+            sdot += gamma * e_pow * e[i]
+        si = 0.0 if first else st[_S, i] + 0.5 * dt * (sdot + st[_SDOT, i])
+        inside = abs(si) < eps
+        layer = keps if inside else 0.0
+        if scheme == 2.0:
+            w_dot = beta * ed + zeta2 * gamma * e_pow * ed + (beta + layer) * sdot
+        else:
+            slope = eps ** (zeta1 - 1.0) if inside else zeta1 * abs(si) ** (zeta1 - 1.0)
+            w_dot = beta * ed + (beta + lam * slope + layer) * sdot
+        wbuf[i] = w_dot
+        wbuf[n + i] = sdot
+        st[_S, i] = si
+        st[_SDOT, i] = sdot
+    if first:
+        for i in range(2 * n):
+            pw[i] = wbuf[i]
+            dout[i] = 0.0
+    else:
+        caputo_tick(Yw, Ew, Bw, wbuf, pw, dout)
+    return -1
+
+
+@numba.njit(cache=True)
+def _torque(P, par, sc, st, mcg, q, qdot, qddot_d, dt, first):
+    """Û update (one reading of eq. 54) and the torque of eq. 22/36 (52/53), saturated.
+
+    While a joint is saturated its Û is not integrated (conditional integration).
+    """
+    n = q.shape[0]
+    M, C, G = mcg[0:4], mcg[4:8], mcg[8]
+    dynamics_terms(P, q, qdot, M, C, G)
+    code = sc[1]
+    dout = st[_DOUT]
+    drive = st[_DRIVE, :n]
+    U_hat = st[_UHAT, :n]
+    sat = st[_SAT, :n]
+    if code != 0.0 and not first:
+        for i in range(n):
+            if code == 1.0:
+                drive[i] = dout[n + i]                          # D^{2-α} s
+            elif code == 2.0:
+                drive[i] = dout[n + i] + par[_BETA, i] * st[_S, i]
+            elif code == 3.0:
+                drive[i] = st[_S, i]
+            # code 4: I^{2-α} s, filled in by the caller
+        for a in (0, 2):                                        # M^{-1} drive, 2x2 blocks
+            m11, m12, m21, m22 = M[a, a], M[a, a + 1], M[a + 1, a], M[a + 1, a + 1]
+            det = m11 * m22 - m12 * m21
+            x1 = (m22 * drive[a] - m12 * drive[a + 1]) / det
+            x2 = (m11 * drive[a + 1] - m21 * drive[a]) / det
+            if sat[a] == 0.0:
+                U_hat[a] += dt * par[_INVUPS, a] * x1
+            if sat[a + 1] == 0.0:
+                U_hat[a + 1] += dt * par[_INVUPS, a + 1] * x2
+    for i in range(n):
+        acc = G[i] - U_hat[i]
+        for j in range(n):
+            acc += M[i, j] * (qddot_d[j] - dout[j]) + C[i, j] * qdot[j]
+        lim = par[_LIM, i]
+        sat[i] = 1.0 if abs(acc) > lim else 0.0
+        st[_TAU, i] = min(max(acc, -lim), lim)

@@ -26,10 +26,11 @@ injector node between the controller and the plant or the myRIO bridge.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
 
+import numba
 import numpy as np
 import yaml
 
@@ -95,49 +96,79 @@ class Fault:
                       for k, val in d.items()})
 
 
-@dataclass
+_KIND_CODE = {k: i for i, k in enumerate(KINDS)}
+# columns of the packed fault table
+_F_KIND, _F_JOINT, _F_ONSET, _F_RATE, _F_KAPPA, _F_LOSS, _F_BIAS, _F_UNTIL = range(8)
+
+
 class FaultInjector:
     """Applies a list of :class:`Fault` to sampled torque commands.
 
     ``apply`` is the only mutator (a ``stuck`` fault remembers the torque at
     its onset); ``reset`` forgets it. ``enabled`` switches every fault off
     without forgetting the list (the fault injector node's runtime switch).
+    The faults are packed into one table for a compiled kernel.
     """
 
-    faults: tuple[Fault, ...] = ()
-    enabled: bool = True
-    _stuck: dict = field(default_factory=dict, repr=False)
-
-    def __post_init__(self) -> None:
-        self.faults = tuple(self.faults)
+    def __init__(self, faults=(), enabled: bool = True):
+        self.faults = tuple(faults)
+        self.enabled = bool(enabled)
+        self._table = np.array([[_KIND_CODE[f.kind], f.joint - 1, f.onset, f.rate, f.kappa, f.loss, f.bias,
+                                 f.until] for f in self.faults], dtype=float).reshape(-1, 8)
+        self._held = np.full(len(self.faults), np.nan)
+        self._applied = np.zeros(N_JOINTS)
+        self._added = np.zeros(N_JOINTS)
+        self._first_onset = min((f.onset for f in self.faults), default=math.inf)
 
     def reset(self) -> None:
-        self._stuck.clear()
+        self._held.fill(np.nan)
 
-    def apply(self, t: float, q: Sequence[float], qdot: Sequence[float],
-              torque: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
-        """Return (applied torque, injected eta*phi), both (4,) [N m]."""
-        torque = np.asarray(torque, dtype=float)
-        added = np.zeros(N_JOINTS)
-        if self.enabled:
-            for f in self.faults:
-                eta = f.evolution(t)
-                i = f.joint - 1
-                if f.kind == "stuck" and t >= f.onset:
-                    held = self._stuck.setdefault(id(f), float(torque[i]))
-                if eta == 0.0:
-                    continue
-                if f.kind == "paper_phi1":
-                    phi = f.kappa * (15.0 * math.sin(q[0] * q[1]) + 2.0 * math.cos(qdot[0] * q[1])
-                                     + 8.0 * math.cos(qdot[0] * qdot[1]))
-                elif f.kind == "loss_of_effectiveness":
-                    phi = -f.loss * torque[i]
-                elif f.kind == "bias":
-                    phi = f.bias
-                else:  # stuck
-                    phi = held - torque[i]
-                added[i] += eta * phi
-        return torque + added, added
+    def apply(self, t: float, q, qdot, torque) -> tuple[np.ndarray, np.ndarray]:
+        """Return (applied torque, injected eta*phi), both (4,) [N m].
+
+        The returned arrays belong to the injector and are overwritten by the
+        next call.
+        """
+        if not (_ok(q) and _ok(qdot) and _ok(torque)):
+            q, qdot, torque = (v.finite_array(n, x, (N_JOINTS,)) for n, x in
+                               (("q", q), ("qdot", qdot), ("torque", torque)))
+        if not self.enabled or t < self._first_onset:
+            self._applied[:] = torque
+            self._added.fill(0.0)
+        else:
+            _apply(self._table, self._held, float(t), q, qdot, torque, self._applied, self._added)
+        return self._applied, self._added
+
+
+def _ok(x) -> bool:
+    return type(x) is np.ndarray and x.shape == (N_JOINTS,) and x.dtype == np.float64
+
+
+@numba.njit(cache=True)
+def _apply(table, held, t, q, qdot, torque, applied, added):
+    for i in range(added.shape[0]):
+        added[i] = 0.0
+    for k in range(table.shape[0]):
+        kind = int(table[k, _F_KIND])
+        i = int(table[k, _F_JOINT])
+        onset, rate, until = table[k, _F_ONSET], table[k, _F_RATE], table[k, _F_UNTIL]
+        if kind == 3 and t >= onset and math.isnan(held[k]):
+            held[k] = torque[i]
+        if t < onset or t >= until:
+            continue
+        eta = 1.0 if math.isinf(rate) else 1.0 - math.exp(-rate * (t - onset))   # eq. 16
+        if kind == 0:      # paper_phi1, eq. 63
+            phi = table[k, _F_KAPPA] * (15.0 * math.sin(q[0] * q[1]) + 2.0 * math.cos(qdot[0] * q[1])
+                                        + 8.0 * math.cos(qdot[0] * qdot[1]))
+        elif kind == 1:    # loss of effectiveness, eq. 64
+            phi = -table[k, _F_LOSS] * torque[i]
+        elif kind == 2:    # bias
+            phi = table[k, _F_BIAS]
+        else:              # stuck
+            phi = held[k] - torque[i]
+        added[i] += eta * phi
+    for i in range(added.shape[0]):
+        applied[i] = torque[i] + added[i]
 
 
 def load_faults(spec: str | Path | Iterable[Mapping] | None, *, kappa: float | None = None,

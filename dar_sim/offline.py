@@ -15,9 +15,11 @@ from __future__ import annotations
 import time
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from dar_control.analysis.run import RunData
+from dar_control.model import inverse_dynamics
 from dar_control.params import N_JOINTS
 
 from .scenario import Scenario
@@ -31,7 +33,12 @@ class OfflineResult:
 
 
 def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
-    """Simulate ``scn`` for its duration; return the sampled run."""
+    """Simulate ``scn`` for its duration; return the sampled run.
+
+    ``U_true`` is the lumped uncertainty as the controller's nominal model
+    sees it (eq. 17): M q̈ + C q̇ + G − T at each t_k, with the plant's true
+    state and acceleration.
+    """
     n = scn.steps
     dt = scn.dt
     t = np.arange(n) * dt
@@ -40,45 +47,53 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
     plant = scn.make_plant()
     inj = scn.make_injector()
     sensor = scn.make_sensor()
-    nominal = ctrl.model
 
-    out = {k: np.zeros((n, N_JOINTS)) for k in
-           ("q", "qdot", "torque_cmd", "torque_applied", "fault", "U_hat", "U_true", "s")}
-    saturated = np.zeros((n, N_JOINTS), dtype=bool)
+    rec = np.zeros((11, n, N_JOINTS))
+    (q_rec, qd_rec, tau_rec, app_rec, add_rec, uhat_rec, s_rec, sat_rec,
+     qtrue_rec, vtrue_rec, acc_rec) = rec
+    last = ctrl.last
     bar = _progress(n, progress, scn.controller_config.name)
     t0 = time.perf_counter()
     for k in range(n):
-        q, qdot = sensor.measure(plant.q, plant.qdot)
+        qt, vt = plant.q, plant.qdot
+        q, qdot = sensor.measure(qt, vt)
+        q_rec[k] = q
+        qd_rec[k] = qdot
+        qtrue_rec[k] = qt
+        vtrue_rec[k] = vt
         tau = ctrl.step(q, qdot, q_ref[k], qd_ref[k], qdd_ref[k], dt)
+        tau_rec[k] = tau
+        uhat_rec[k] = last.U_hat
+        s_rec[k] = last.s
+        sat_rec[k] = last.saturated
         applied, added = inj.apply(t[k], q, qdot, tau)
-        true_q, true_v = plant.q, plant.qdot
+        app_rec[k] = applied
+        add_rec[k] = added
         plant.step(applied, dt)
-        # U seen by the controller's nominal model: M q̈ + C q̇ + G − T (eq. 17),
-        # with q̈ the mean acceleration over the step.
-        acc = (plant.qdot - true_v) / dt
-        M, C, G = nominal.terms(true_q, true_v)
-        out["U_true"][k] = M @ acc + C @ true_v + G - tau
-        out["q"][k] = q
-        out["qdot"][k] = qdot
-        out["torque_cmd"][k] = tau
-        out["torque_applied"][k] = applied
-        out["fault"][k] = added
-        last = ctrl.last
-        out["U_hat"][k] = last.U_hat
-        out["s"][k] = last.s
-        saturated[k] = last.saturated
+        acc_rec[k] = plant.qddot_start
         if bar is not None and k % 500 == 0:
             bar.update(min(500, n - k))
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
-    run = RunData(t=t, q=out["q"], qdot=out["qdot"], q_ref=q_ref, qdot_ref=qd_ref, qddot_ref=qdd_ref,
-                  torque_cmd=out["torque_cmd"], torque_applied=out["torque_applied"], fault=out["fault"],
-                  U_hat=out["U_hat"], U_true=out["U_true"], s=out["s"], saturated=saturated,
+    U_true = _lumped_uncertainty(ctrl.model.P, qtrue_rec, vtrue_rec, acc_rec, tau_rec)
+    run = RunData(t=t, q=q_rec, qdot=qd_rec, q_ref=q_ref, qdot_ref=qd_ref, qddot_ref=qdd_ref,
+                  torque_cmd=tau_rec, torque_applied=app_rec, fault=add_rec,
+                  U_hat=uhat_rec, U_true=U_true, s=s_rec, saturated=sat_rec,
                   segments=tuple(tuple(p) for p in scn.trajectory.phases),
                   fault_onsets=tuple(sorted({f.onset for f in scn.faults})),
                   meta=scn.describe())
     return OfflineResult(run=run, wall_time_s=wall, steps=n)
+
+
+@numba.njit(cache=True)
+def _lumped_uncertainty(P, q, qd, qdd, tau):
+    out = np.empty_like(q)
+    for k in range(q.shape[0]):
+        inverse_dynamics(P, q[k], qd[k], qdd[k], False, out[k])
+        for i in range(q.shape[1]):
+            out[k, i] -= tau[k, i]
+    return out
 
 
 def _progress(total: int, enabled: bool, label: str):

@@ -25,12 +25,14 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
+import numba
 import numpy as np
 
 from dar_control import validate as v
 from dar_control.errors import ConfigError, DomainError
 from dar_control.fractional import FractionalIntegralBank
-from dar_control.model import DualArmModel
+from dar_control._soe import integral_affine, integral_tick
+from dar_control.model import DualArmModel, forward_dynamics
 from dar_control.params import N_JOINTS, FrictionParams, RobotParams, deep_update
 
 
@@ -81,7 +83,11 @@ class PlantConfig:
 
 
 class DualArmPlant:
-    """Simulated robot. ``step(torque, dt)`` advances the state by ``dt``."""
+    """Simulated robot. ``step(torque, dt)`` advances the state by ``dt``.
+
+    The state (q, q̇, z = D^η q, t) is explicit; ``step`` is the only mutator,
+    one compiled kernel (:func:`_plant_step`) per call.
+    """
 
     MAX_ITER = 8
     TOL = 1e-13
@@ -90,18 +96,32 @@ class DualArmPlant:
         self.config = config
         self.model = DualArmModel(config.robot)
         fr = config.friction
-        self._b = np.array(fr.b)
-        self._mu = np.array(fr.mu)
+        self._P = self.model.P
+        self._b = np.array(fr.b, dtype=float)
+        self._mu = np.array(fr.mu, dtype=float)
+        self._amp = np.array(config.disturbance.amplitude, dtype=float)
+        self._w = 2.0 * math.pi * np.array(config.disturbance.frequency, dtype=float)
+        self._fr = np.vstack([self._b, self._mu, self._amp, self._w])   # rows b, mu, D amplitude, D rad/s
+        self._x = np.zeros((4, N_JOINTS))                               # rows q, qdot, z, qddot
         self._z_op = FractionalIntegralBank(np.full(N_JOINTS, 1.0 - fr.eta), config.dt, horizon=config.horizon)
+        self._work = np.zeros((8, N_JOINTS))
         self.reset()
 
     def reset(self, q0=None, qdot0=None) -> None:
         self.t = 0.0
-        self.q = np.array(self.config.robot.q0 if q0 is None else v.finite_array("q0", q0, (N_JOINTS,)))
-        self.qdot = np.zeros(N_JOINTS) if qdot0 is None else v.finite_array("qdot0", qdot0, (N_JOINTS,))
-        self._z_op.reset()
-        self.z = self._z_op.step(self.qdot)        # D^η q at t = 0 (= 0)
-        self.qddot = np.zeros(N_JOINTS)            # acceleration at the end of the last step
+        x = self._x
+        x.fill(0.0)
+        x[0] = self.config.robot.q0 if q0 is None else v.finite_array("q0", q0, (N_JOINTS,))
+        if qdot0 is not None:
+            x[1] = v.finite_array("qdot0", qdot0, (N_JOINTS,))
+        # views: the kernel updates them in place
+        self.q, self.qdot, self.z, self.qddot = x[0], x[1], x[2], x[3]   # z = D^η q (Caputo: 0 at t = 0)
+        self._k = self._z_op.kernel_arrays(self.config.dt, True)
+        self._k[-1][:] = self.qdot
+        self._dt_k = self.config.dt
+        self.qddot_start = self._work[0]           # acceleration at the start of the last step
+        self._work.fill(0.0)
+        self.iterations = 0                        # fixed-point iterations of the last step
 
     @property
     def holding(self) -> bool:
@@ -112,41 +132,85 @@ class DualArmPlant:
         """B(z) z of eq. 15 [N m]."""
         return self._b * np.abs(z) ** self._mu * z
 
-    def _accel(self, q, qd, z, tau, t, holding):
-        M, C, G = self.model.terms(q, qd, with_object=holding)
-        u = self.config.disturbance(t) - self.friction(z)
-        return np.linalg.solve(M, tau + u - C @ qd - G)
+    def disturbance(self, t: float) -> np.ndarray:
+        return self._amp * np.sin(self._w * t)
 
     def step(self, torque, dt: float | None = None) -> None:
         """Advance by ``dt`` [s] with ``torque`` (4,) [N m] held constant."""
         dt = self.config.dt if dt is None else float(dt)
-        if not dt > 0.0 or not math.isfinite(dt):
-            raise DomainError(f"dt = {dt!r} is out of range; allowed (0, inf) s")
-        tau = v.finite_array("torque", torque, (N_JOINTS,))
-        holding = self.holding
-        q0, v0, t0 = self.q, self.qdot, self.t
-        t1 = t0 + dt
-        a0 = self._accel(q0, v0, self.z, tau, t0, holding)
-        # z1 = z_hist + c v1 : the product-trapezoid rule is affine in v1.
-        z_hist = self._z_op.peek(np.zeros(N_JOINTS), dt=dt)
-        c = self._z_op.peek(np.ones(N_JOINTS), dt=dt) - z_hist
-        v1 = v0 + dt * a0
-        for _ in range(self.MAX_ITER):
-            q1 = q0 + 0.5 * dt * (v0 + v1)
-            a1 = self._accel(q1, v1, z_hist + c * v1, tau, t1, holding)
-            v_new = v0 + 0.5 * dt * (a0 + a1)
-            done = np.max(np.abs(v_new - v1)) <= self.TOL * (1.0 + np.max(np.abs(v_new)))
-            v1 = v_new
-            if done:
-                break
-        self.q = q0 + 0.5 * dt * (v0 + v1)
-        self.qdot = v1
-        self.z = self._z_op.step(v1, dt=dt)
-        self.qddot = a1
-        self.t = t1
-        if not np.all(np.isfinite(self.q)):
-            raise DomainError(f"plant state diverged at t = {t1:.3f} s (q = {self.q.tolist()})")
+        if dt != self._dt_k:
+            if not dt > 0.0 or not math.isfinite(dt):
+                raise DomainError(f"dt = {dt!r} is out of range; allowed (0, inf) s")
+            self._k = self._z_op.kernel_arrays(dt, False)   # decay factors follow the step size
+            self._dt_k = dt
+        if not (type(torque) is np.ndarray and torque.shape == (N_JOINTS,) and torque.dtype == np.float64):
+            torque = v.finite_array("torque", torque, (N_JOINTS,))
+        at = self.config.attach_time
+        holding = at is not None and self.t >= at - 1e-12
+        Y, E, WA, WB, yp = self._k
+        it = _plant_step(self._P, holding, self._fr, self.t, dt, torque, self._x, Y, E, WA, WB, yp,
+                         self._work, self.MAX_ITER, self.TOL)
+        if it == -2:
+            v.finite_array("torque", torque, (N_JOINTS,))
+        self.t += dt
+        self.iterations = it
+        if it < 0:
+            raise DomainError(f"plant state diverged at t = {self.t:.3f} s (q = {self.q.tolist()})")
 
     def energy(self) -> float:
         """Kinetic + potential energy [J] (object included while held)."""
         return float(self.model.energy(self.q, self.qdot, with_object=self.holding))
+
+
+@numba.njit(cache=True)
+def _accel(P, attached, fr, t, tau, q, v, z, u, out):
+    for i in range(q.shape[0]):
+        zi = z[i]
+        u[i] = tau[i] + fr[2, i] * math.sin(fr[3, i] * t) - fr[0, i] * abs(zi) ** fr[1, i] * zi
+    forward_dynamics(P, q, v, u, attached, out)
+
+
+@numba.njit(cache=True)
+def _plant_step(P, attached, fr, t0, dt, tau, x, Y, E, WA, WB, yp, work, max_iter, tol):
+    """One implicit-trapezoid step; updates x = (q, v, z, qdd), Y, yp in place.
+
+    Returns the number of fixed-point iterations, -1 if the state is not
+    finite, -2 (nothing changed) if the torque is not finite.
+    """
+    q, v, z, qdd = x[0], x[1], x[2], x[3]
+    n = q.shape[0]
+    for i in range(n):
+        if not math.isfinite(tau[i]):
+            return -2
+    a0, a1, q1, v1, z1, hist, gain, u = work[0], work[1], work[2], work[3], work[4], work[5], work[6], work[7]
+    _accel(P, attached, fr, t0, tau, q, v, z, u, a0)
+    integral_affine(Y, E, WA, WB, yp, hist, gain)       # z1 = hist + gain * v1 (product trapezoid)
+    for i in range(n):
+        v1[i] = v[i] + dt * a0[i]
+    t1 = t0 + dt
+    it = 0
+    while it < max_iter:
+        it += 1
+        for i in range(n):
+            q1[i] = q[i] + 0.5 * dt * (v[i] + v1[i])
+            z1[i] = hist[i] + gain[i] * v1[i]
+        _accel(P, attached, fr, t1, tau, q1, v1, z1, u, a1)
+        change = 0.0
+        scale = 1.0
+        for i in range(n):
+            vn = v[i] + 0.5 * dt * (a0[i] + a1[i])
+            change = max(change, abs(vn - v1[i]))
+            scale = max(scale, abs(vn))
+            v1[i] = vn
+        if change <= tol * scale:
+            break
+    for i in range(n):
+        q[i] = q[i] + 0.5 * dt * (v[i] + v1[i])
+        v[i] = v1[i]
+        qdd[i] = a1[i]
+    integral_tick(Y, E, WA, WB, v1, yp, z)
+    for i in range(n):
+        yp[i] = v1[i]
+        if not (math.isfinite(q[i]) and math.isfinite(v[i])):
+            return -1
+    return it

@@ -397,6 +397,13 @@ def _sentinel(ros_env, *ros_args, executor="events"):
     return ros_env.start(argv, name=f"sentinel-{executor}", extra_env={"DAR_ROS_EXECUTOR": executor})
 
 
+def _wait_exit_matched(probe):
+    """Until the sentinel's exit publisher matched the probe (its heartbeat effort
+    carries the count): seeing the publisher from our side is not enough."""
+    probe.wait_for_messages(HEARTBEAT, JointState, count=1, timeout=20.0,
+                            predicate=lambda m: len(m.effort) and m.effort[0] >= 1)
+
+
 @pytest.mark.parametrize("executor", ["events", "single"])
 @pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
 def test_run_node_signal_runs_on_exit(ros_env, sig, executor):
@@ -405,7 +412,7 @@ def test_run_node_signal_runs_on_exit(ros_env, sig, executor):
     probe.subscribe(EXIT_TOPIC, Float64MultiArray)
     proc = _sentinel(ros_env, "-p", "rate_hz:=50.0", executor=executor)
     probe.wait_for_messages(HEARTBEAT, JointState, count=3, timeout=20.0)
-    probe.wait_for_publishers(EXIT_TOPIC)
+    _wait_exit_matched(probe)
     rc = proc.stop(first=sig, sigint_timeout=10.0)
     assert rc == 0, proc.output()
     assert proc.stopped_by == signal.Signals(sig).name
@@ -430,7 +437,7 @@ def test_run_node_request_stop_ends_cleanly(ros_env):
     proc = _sentinel(ros_env, "-p", "rate_hz:=100.0", "-p", "stop_after:=5")
     assert proc.wait(30.0) == 0, proc.output()
     final = probe.wait_for_messages(EXIT_TOPIC, Float64MultiArray, count=1, timeout=5.0)[0]
-    assert decode_float_array(final)["heartbeats"][0] == 5
+    assert decode_float_array(final)["heartbeats"][0] >= 5
 
 
 def test_two_process_smoke_joint_states(ros_env):
@@ -498,7 +505,8 @@ def _sentinel_main(args):
             self.params = declare_parameters(self, [
                 ParamSpec("rate_hz", 20.0, "heartbeat rate", range=(1.0, 1000.0), read_only=True),
                 ParamSpec("amplitude", 0.0, "heartbeat position value", range=(-10.0, 10.0)),
-                ParamSpec("stop_after", 0, "request_stop after this many heartbeats (0: never)",
+                ParamSpec("stop_after", 0, "request_stop after this many heartbeats, once the exit "
+                          "topic has a subscriber (0: never)",
                           range=(0, 1_000_000)),
             ])
             self.count = 0
@@ -509,9 +517,12 @@ def _sentinel_main(args):
         def tick(self):
             self.count += 1
             a = self.params["amplitude"]
+            # effort = how many subscriptions the exit publisher matched, so a test
+            # can wait until the on-exit message has somewhere to go
+            listeners = float(self.exit_pub.get_subscription_count())
             self.pub.publish(joint_state_msg(JOINT_NAMES, self.get_clock().now().nanoseconds,
-                                             [a] * 4, [float(self.count)] * 4))
-            if self.count == self.params["stop_after"]:
+                                             [a] * 4, [float(self.count)] * 4, [listeners] * 4))
+            if 0 < self.params["stop_after"] <= self.count and listeners > 0:
                 request_stop()
 
         def on_exit(self):

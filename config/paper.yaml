@@ -41,7 +41,8 @@ gains:
 controller:
   alpha: 0.95                          # fractional order of the sliding surface, (0, 1)
   torque_limit: [5.0, 5.0, 5.0, 5.0]   # |T_i| saturation [N m]
-  adaptation: derivative               # reading of eq. 54; see docs/paper_readings.md
+  adaptation: derivative_integral      # reading of eq. 54 (a deviation); docs/paper_readings.md
+  integral_gain: 4.0                   # c: U_hat_dot = Ups^-1 M^-1 (D^(2-alpha) s + c beta s)
 
 trajectory:
   # Sec. 6.1 path, SI. Times in s.
@@ -53,7 +54,7 @@ trajectory:
   t_phase1: 2.0                        # phase 1 motion: grippers to the pick points
   t_grasp: 1.0                         # hold while grasping; object attached at its start
   t_phase2: 2.0                        # phase 2 motion: object along the arc
-  t_hold: 3.0                          # final hold
+  t_hold: 5.0                          # final hold: the faults' transients decay
 
 faults:
   # Eq. 16, 63, 64: applied torque T_i + eta_i(t) phi_i, eta_i = 1 - exp(-a_i (t - t_f)).

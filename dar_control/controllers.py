@@ -101,6 +101,7 @@ class ControllerConfig:
     gains: Gains
     alpha: float = 0.95
     adaptation: str = DEFAULT_READING      # ignored (forced 'none') for robust controllers
+    integral_gain: float = 1.0             # c of the derivative_integral reading, [0, 50]
     torque_limit: np.ndarray = dataclasses.field(default_factory=lambda: np.full(N_JOINTS, 5.0))
     dt: float = 1e-3                       # nominal control period [s]
     horizon: float = 1e5                   # fractional memory covered exactly [s]
@@ -111,6 +112,7 @@ class ControllerConfig:
             raise ConfigError(f"scheme = {self.scheme!r} is out of range; allowed 1 or 2")
         set_(self, "alpha", v.in_range("alpha", self.alpha, 0.0, 1.0, lo_open=True, hi_open=True))
         set_(self, "adaptation", check_reading(self.adaptation))
+        set_(self, "integral_gain", v.in_range("integral_gain", self.integral_gain, 0.0, 50.0))
         set_(self, "torque_limit", _gain("torque_limit", self.torque_limit))
         set_(self, "dt", v.positive("dt", self.dt))
         set_(self, "horizon", v.positive("horizon", self.horizon))
@@ -126,7 +128,7 @@ class ControllerConfig:
     @classmethod
     def from_scenario(cls, scenario: Mapping[str, Any], controller: str = DEFAULT_CONTROLLER, *,
                       alpha: float | None = None, adaptation: str | None = None,
-                      dt: float | None = None) -> "ControllerConfig":
+                      dt: float | None = None, integral_gain: float | None = None) -> "ControllerConfig":
         """Build from a scenario mapping (``config/paper.yaml``) and a controller name."""
         if controller not in CONTROLLERS:
             raise ConfigError(f"controller = {controller!r} is unknown; allowed {list(CONTROLLERS)}")
@@ -140,6 +142,7 @@ class ControllerConfig:
         return cls(scheme=scheme, gains=gains,
                    alpha=c.get("alpha", 0.95) if alpha is None else alpha,
                    adaptation=reading,
+                   integral_gain=c.get("integral_gain", 1.0) if integral_gain is None else integral_gain,
                    torque_limit=c.get("torque_limit", [5.0] * N_JOINTS),
                    dt=scenario.get("sim", {}).get("dt", 1e-3) if dt is None else dt)
 
@@ -159,7 +162,7 @@ _READING_CODE = {"none": 0, "derivative": 1, "derivative_integral": 2, "literal"
 _ARG_NAMES = ("q", "qdot", "q_d", "qdot_d", "qddot_d")
 
 # Rows of the packed parameter matrix (4 columns, one per joint) ...
-_BETA, _GAMMA, _LAM, _KEPS, _INVUPS, _LIM = range(6)
+_BETA, _GAMMA, _LAM, _KEPS, _INVUPS, _LIM, _KI = range(7)
 # ... and of the packed state (8 columns; joint rows use the first 4).
 _S, _SDOT, _UHAT, _TAU, _E, _SAT, _PREV_E, _PREV_W, _WBUF, _DOUT, _DAE, _DRIVE = range(12)
 
@@ -181,13 +184,14 @@ class AifoFtsmc:
         a = config.alpha
         n = N_JOINTS
         self._P = model.P
-        self._par = np.zeros((6, n))
+        self._par = np.zeros((7, n))
         self._par[_BETA] = g.beta
         self._par[_GAMMA] = 0.0 if g.gamma is None else g.gamma
         self._par[_LAM] = 0.0 if g.lam is None else g.lam
         self._par[_KEPS] = g.K / g.epsilon
         self._par[_INVUPS] = 1.0 / g.Upsilon
         self._par[_LIM] = config.torque_limit
+        self._par[_KI] = config.integral_gain * g.beta
         self._sc = np.array([config.scheme, _READING_CODE[config.adaptation], g.zeta1, g.zeta2, g.epsilon],
                             dtype=float)
         # D^alpha e (4 channels) and D^{1-alpha} of [w_dot, s_dot] (8): two fused
@@ -337,7 +341,7 @@ def _torque(P, par, sc, st, mcg, q, qdot, qddot_d, dt, first):
             if code == 1.0:
                 drive[i] = dout[n + i]                          # D^{2-α} s
             elif code == 2.0:
-                drive[i] = dout[n + i] + par[_BETA, i] * st[_S, i]
+                drive[i] = dout[n + i] + par[_KI, i] * st[_S, i]
             elif code == 3.0:
                 drive[i] = st[_S, i]
             # code 4: I^{2-α} s, filled in by the caller

@@ -66,8 +66,13 @@ DEFAULT_HORIZON = 1e5
 DEFAULT_TOL = 1e-9
 #: Default shortest step covered by the SOE, as a fraction of the nominal dt.
 DT_MIN_FRACTION = 0.5
-_FLUSH_EVERY = 4096          # ticks between flushes of denormal-bound state
-_TINY = 1e-280
+# State entries below _TINY are zeroed every _FLUSH_EVERY ticks: a history that
+# decays (exactly constant input) would otherwise pass through the denormal
+# range, where every tick is ~10x slower. 64 ticks at a decay factor e^-2 per
+# tick take 1e-250 to 1e-306, so only nodes that cross the denormal range
+# within ~18 ticks can touch it, once.
+_FLUSH_EVERY = 64
+_TINY = 1e-250
 
 
 # --------------------------------------------------------------------------- checks
@@ -273,6 +278,7 @@ class _SoeBank:
         self._s, self._w = s, w
         self._Y = np.zeros((c, kmax + 1))
         self._tmp = np.empty((c, kmax + 1))
+        self._mask = np.empty((c, kmax + 1), dtype=bool)
         self._v = np.empty(c)
         self._zeros = np.zeros(c)
         self._cache: dict[float, tuple] = {}
@@ -319,30 +325,26 @@ class _SoeBank:
 
     def _load(self, name: str, value: ArrayLike, buf: FloatArray) -> None:
         """Copy ``value`` into ``buf``, checked shape (C,) and finite."""
-        if type(value) is not np.ndarray or value.shape != buf.shape:
+        if type(value) is np.ndarray and value.shape == buf.shape:
+            np.copyto(buf, value)
+        else:
             arr = np.asarray(value, dtype=float)
             if arr.shape != buf.shape:
                 got = "x".join(map(str, arr.shape)) or "scalar"
                 raise DimensionError(f"{name} has the wrong shape; expected {buf.size}, got {got}")
-            value = arr
-        np.copyto(buf, value)
+            np.copyto(buf, arr)
         if np.dot(buf, self._zeros) != 0.0:          # 0 * NaN or 0 * Inf (numpy warns on the Inf)
             bad = int(buf.size - np.count_nonzero(np.isfinite(buf)))
             raise DomainError(f"{name} must be finite; it has {bad} NaN/Inf value(s)")
 
-    def _output(self, out: FloatArray | None) -> FloatArray:
-        if out is None:
-            return np.empty(self.channels)
+    def _check_out(self, out: object) -> None:
         if type(out) is not np.ndarray or out.shape != (self.channels,) or out.dtype != np.float64:
             raise DimensionError(f"out must be a float64 array of shape ({self.channels},)")
-        return out
 
-    def _tick(self) -> None:
-        self._ticks += 1
-        if not self._ticks % _FLUSH_EVERY:
-            # a history decaying through the denormal range makes every tick ~20x slower
-            np.abs(self._Y, out=self._tmp)
-            np.copyto(self._Y, 0.0, where=self._tmp < _TINY)
+    def _flush(self) -> None:
+        np.abs(self._Y, out=self._tmp)
+        np.less(self._tmp, _TINY, out=self._mask)
+        np.copyto(self._Y, 0.0, where=self._mask)
 
 
 # --------------------------------------------------------------------------- Caputo bank
@@ -441,22 +443,27 @@ class CaputoBank(_SoeBank):
                                   f"{np.flatnonzero(self._high).tolist()} have order in (1, 2)")
             self._load("xdot", xdot, self._xd)
             np.copyto(v, self._xd, where=self._high)
-        if dt is not None:
+        if dt is not None and dt != self._tau:
             self._use_step(float(dt))
-        res = self._output(out)
+        if out is None:
+            out = np.empty(self.channels)
+        else:
+            self._check_out(out)
         self._v, self._prev = self._prev, v
         if not self._started:
             self._started = True
-            res.fill(0.0)
-            return res
+            out.fill(0.0)
+            return out
         Y = self._Y
         np.subtract(v, self._v, out=self._d)
         np.multiply(Y, self._E, out=Y)
         np.multiply(self._B, self._dcol, out=self._tmp)
         np.add(Y, self._tmp, out=Y)
-        np.add.reduce(Y, axis=1, out=res)
-        self._tick()
-        return res
+        np.add.reduce(Y, axis=1, out=out)
+        self._ticks += 1
+        if not self._ticks % _FLUSH_EVERY:
+            self._flush()
+        return out
 
     def run(self, x: ArrayLike, xdot: ArrayLike | None = None, dt: float | None = None) -> FloatArray:
         """Step through a block of samples, shape (N, C), keeping the state:
@@ -532,6 +539,7 @@ class FractionalIntegralBank(_SoeBank):
         self._L = np.zeros((self._levels, self.channels))
         self._Lp = np.zeros((self._levels, self.channels))
         self._pick = self._m * self.channels + np.arange(self.channels)
+        self._m_same = int(self._m[0]) if np.all(self._m == self._m[0]) else None
         self._yn = np.empty(self.channels)
         self._yp = np.empty(self.channels)
         self._yn_col, self._yp_col = self._yn[:, None], self._yp[:, None]
@@ -563,9 +571,13 @@ class FractionalIntegralBank(_SoeBank):
         :meth:`CaputoBank.step`; the state is unchanged when it raises.
         """
         self._load("x", x, self._v)
-        if dt is not None:
+        if dt is not None and dt != self._tau:
             self._use_step(float(dt))
-        res = self._output(out)
+        if out is None:
+            res = np.empty(self.channels)
+        else:
+            self._check_out(out)
+            res = out
         L, Lp = self._L, self._Lp
         yn, yp, Y = self._yn, self._yp, self._Y
         if not self._started:
@@ -582,7 +594,10 @@ class FractionalIntegralBank(_SoeBank):
             np.add(L[k - 1], Lp[k - 1], out=L[k])
             np.multiply(L[k], h2, out=L[k])
             np.add(Lp[k], L[k], out=L[k])
-        np.take(L.reshape(-1), self._pick, out=yn)
+        if self._m_same is None:
+            np.take(L.reshape(-1), self._pick, out=yn)
+        else:
+            np.copyto(yn, L[self._m_same])
         np.multiply(Y, self._E, out=Y)
         np.multiply(self._WB, self._yn_col, out=self._tmp)
         np.multiply(self._WA, self._yp_col, out=self._tmp2)
@@ -591,7 +606,9 @@ class FractionalIntegralBank(_SoeBank):
         np.add.reduce(Y, axis=1, out=res)
         np.copyto(yp, yn)
         self._L, self._Lp = Lp, L
-        self._tick()
+        self._ticks += 1
+        if not self._ticks % _FLUSH_EVERY:
+            self._flush()
         return res
 
     def run(self, x: ArrayLike, dt: float | None = None) -> FloatArray:

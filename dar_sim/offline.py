@@ -52,6 +52,7 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
     (q_rec, qd_rec, tau_rec, app_rec, add_rec, uhat_rec, s_rec, sat_rec,
      qtrue_rec, vtrue_rec, acc_rec) = rec
     last = ctrl.last
+    warm_up(scn)
     bar = _progress(n, progress, scn.controller_config.name)
     t0 = time.perf_counter()
     for k in range(n):
@@ -84,6 +85,16 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
                   fault_onsets=tuple(sorted({f.onset for f in scn.faults})),
                   meta=scn.describe())
     return OfflineResult(run=run, wall_time_s=wall, steps=n)
+
+
+def warm_up(scn: Scenario) -> None:
+    """Load (or compile) every kernel of a tick on throw-away objects, so the
+    timed loop measures simulation, not numba's cache."""
+    ctrl, plant, inj = scn.make_controller(), scn.make_plant(), scn.make_injector()
+    z = np.zeros(N_JOINTS)
+    for dt in (scn.dt, scn.dt):
+        tau = ctrl.step(plant.q, plant.qdot, plant.q, z, z, dt)
+        plant.step(inj.apply(1e9, plant.q, plant.qdot, tau)[0], dt)
 
 
 @numba.njit(cache=True)

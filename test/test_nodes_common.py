@@ -256,6 +256,18 @@ def test_ros_env_applies_environment(ros_env):
     assert "ROS_LOCALHOST_ONLY" not in ros_env.env
 
 
+def test_node_process_escalates_to_sigkill(ros_env):
+    code = ("import signal, time\n"
+            "signal.signal(signal.SIGINT, signal.SIG_IGN)\n"
+            "signal.signal(signal.SIGTERM, signal.SIG_IGN)\n"
+            "print('stubborn', flush=True)\n"
+            "while True: time.sleep(1)\n")
+    proc = ros_env.start([sys.executable, "-c", code], name="stubborn")
+    proc.wait_for_output("stubborn", timeout=20.0)
+    rc = proc.stop(sigint_timeout=0.5, sigterm_timeout=0.5)
+    assert rc == -signal.SIGKILL and proc.stopped_by == "SIGKILL"
+
+
 # ================================================================ parameters
 SPECS = [
     ParamSpec("gain", 1.0, "a gain", range=(0.0, 10.0)),

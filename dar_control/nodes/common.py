@@ -27,11 +27,19 @@ Executors (measured here, see bench/ros_baselines.py)
 (timers, subscriptions, services and sim-time timers verified with rclpy
 7.1.6); ``executor='single'`` or ``DAR_ROS_EXECUTOR=single`` selects the
 SingleThreadedExecutor. The MultiThreadedExecutor is refused (it starves its
-workers in this rclpy, upstream rclpy#1452). EventsExecutor limits in 7.1.6:
-no guard conditions (``RuntimeError: Guard conditions not supported``), and
-``spin()``/``spin_until_future_complete(timeout_sec=None)`` never return when
-stopped from another thread or by rclpy's own SIGINT handler (busy loop), so
-:func:`spin_until_done` always passes a finite timeout.
+workers in this rclpy, upstream rclpy#1452). EventsExecutor traps in 7.1.6
+(measured here): ``spin()`` (which takes no timeout in this build) and
+``spin_until_future_complete(f, timeout_sec=None)`` dispatch nothing (a
+10 Hz timer fired 0 times in 2 s) while busy-looping, and never return, not
+even after rclpy's own SIGINT handler shut the context down. With a finite
+timeout, ``spin_until_future_complete`` works and returns at once when the
+future completes from another thread, so :func:`spin_until_done` always
+passes one; ``spin_once(timeout_sec=1.0)`` works too. Guard conditions are
+not supported (``RuntimeError: Guard conditions not supported``).
+
+Keep-last 10 is not loss-free: in lockstep at most one sample is in flight,
+but a realtime reader more than 10 samples behind loses the oldest (the bare
+1 kHz loop lost 3-8 % of samples while the machine was loaded).
 """
 from __future__ import annotations
 
@@ -403,7 +411,7 @@ class DomainLease:
 
 
 # ------------------------------------------------------------------ executors
-_EVENTS_SLICE_S = 30.0  # finite: EventsExecutor 7.1.6 ignores stops with timeout None
+_EVENTS_SLICE_S = 30.0  # finite: EventsExecutor 7.1.6 dispatches nothing with timeout None
 
 
 _KINDS = {"events": "events", "event": "events", "single": "single", "singlethreaded": "single"}

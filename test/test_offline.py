@@ -1,0 +1,95 @@
+"""The closed loop of the paper's scenario, offline (issue 2's figures).
+
+Figures the issue asks for and we do not reach are marked xfail(strict=True)
+with the reason: the test still runs and fails loudly if the figure is ever
+reached (then drop the mark). The thresholds are never loosened.
+"""
+import json
+
+import numpy as np
+import pytest
+
+from dar_control.analysis.metrics import run_metrics
+from dar_sim.cli import main as dar_sim_main
+from dar_sim.offline import run_offline
+from dar_sim.scenario import RunOptions, build_scenario
+
+NO_OVERSHOOT_DEG = 0.1   # "no overshoot": below the metrics' resolution floor (one encoder count = 0.088°)
+
+
+@pytest.fixture(scope="module")
+def default_run():
+    res = run_offline(build_scenario(RunOptions()))
+    return res, run_metrics(res.run)
+
+
+def test_default_is_the_paper_scenario(default_run):
+    res, m = default_run
+    cfg = res.run.meta
+    assert (cfg["controller"], cfg["alpha"], cfg["fault_spec"]) == ("scheme2-adaptive", 0.95, "paper")
+    assert [f["kind"] for f in cfg["faults"]] == ["paper_phi1", "loss_of_effectiveness"]
+    assert cfg["faults"][0]["kappa"] == 0.01
+
+
+def test_phase1_steady_error_and_no_overshoot(default_run):
+    _, m = default_run
+    p1 = m["phases"]["phase1"]
+    assert max(p1["steady_state_error_deg"]) <= 0.05
+    assert max(p1["overshoot_deg"]) < NO_OVERSHOOT_DEG
+
+
+def test_fault_deviation_and_peak_torque(default_run):
+    _, m = default_run
+    assert max(m["fault_deviation_deg"]) <= 0.5
+    assert max(m["peak_torque_nm"]) <= 5.0
+
+
+def test_phase2_steady_error_arms_without_the_lossy_motor(default_run):
+    _, m = default_run
+    ss = m["phases"]["phase2"]["steady_state_error_deg"]
+    assert max(ss[0], ss[1]) <= 0.05
+
+
+@pytest.mark.xfail(strict=True, reason="motor 3 keeps 20 % of its torque (eq. 64): joint 3's loop gain drops "
+                                       "five-fold and with Table III's Upsilon3 = 1.7 the faulted loop is lightly "
+                                       "damped; q3/q4 are still within ~0.1-0.15 deg at the end of the hold")
+def test_phase2_steady_error_arm2(default_run):
+    _, m = default_run
+    ss = m["phases"]["phase2"]["steady_state_error_deg"]
+    assert max(ss[2], ss[3]) <= 0.05
+
+
+@pytest.mark.parametrize("scheme", ["scheme1", "scheme2"])
+@pytest.mark.parametrize("alpha", [0.8, 0.9, 0.95])
+def test_stable_for_every_alpha_and_scheme(scheme, alpha):
+    res = run_offline(build_scenario(RunOptions(controller=f"{scheme}-adaptive", alpha=alpha)))
+    e = np.degrees(np.abs(res.run.e))
+    assert e.max() < 1.0, f"max |e| = {e.max():.3f} deg"
+    assert np.all(np.abs(res.run.torque_cmd) <= 5.0)
+    # no growth: the last second's envelope is below the two seconds before it
+    assert e[-1000:].max() <= e[-3000:-1000].max()
+
+
+def test_same_options_same_run():
+    a = run_offline(build_scenario(RunOptions(duration=1.0)))
+    b = run_offline(build_scenario(RunOptions(duration=1.0)))
+    np.testing.assert_array_equal(a.run.q, b.run.q)
+
+
+def test_cli_writes_the_metrics_contract(tmp_path, capsys):
+    out = tmp_path / "m.json"
+    assert dar_sim_main(["--duration", "6", "--metrics-json", str(out), "--no-progress"]) == 0
+    m = json.loads(out.read_text())
+    for key in ("joints", "sim_time_s", "wall_time_s", "steps", "fault_deviation_deg", "peak_torque_nm",
+                "torque_total_variation"):
+        assert key in m
+    assert m["joints"] == ["q1", "q2", "q3", "q4"] and m["steps"] == 6000
+    for phase in ("phase1", "phase2"):
+        for key in ("settling_time_s", "overshoot_deg", "steady_state_error_deg", "rms_error_deg", "max_error_deg"):
+            assert len(m["phases"][phase][key]) == 4
+    assert "Second phase" in capsys.readouterr().out
+
+
+def test_cli_rejects_bad_options(capsys):
+    assert dar_sim_main(["--alpha", "1.5", "--no-progress"]) == 2
+    assert "alpha" in capsys.readouterr().err

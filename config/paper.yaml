@@ -42,7 +42,7 @@ controller:
   alpha: 0.95                          # fractional order of the sliding surface, (0, 1)
   torque_limit: [5.0, 5.0, 5.0, 5.0]   # |T_i| saturation [N m]
   adaptation: derivative_integral      # reading of eq. 54 (a deviation); docs/paper_readings.md
-  integral_gain: 4.0                   # c: U_hat_dot = Ups^-1 M^-1 (D^(2-alpha) s + c beta s)
+  integral_gain: 1.0                   # c: U_hat_dot = Ups^-1 M^-1 (D^(2-alpha) s + c beta s); > 1 loses stability at alpha 0.8
 
 trajectory:
   # Sec. 6.1 path, SI. Times in s.

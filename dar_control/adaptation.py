@@ -9,7 +9,7 @@ D^{alpha-2} is moved off ``s``. The readings we implement, by name:
 
 ``derivative_integral`` (default; a DEVIATION from the paper's letter)
     Û̇ = Upsilon^{-1} M^{-1} (D^{2-alpha} s + c beta s), c = ``integral_gain``
-    (4 by default). The ``derivative`` reading plus an integral term: the
+    (1 by default; c = 2 already diverges for scheme 2 at alpha = 0.8). The ``derivative`` reading plus an integral term: the
     only reading stable for both schemes under the paper's faults
     (docs/ablation.md).
 ``derivative``

@@ -543,6 +543,7 @@ class FractionalIntegralBank(_SoeBank):
         self._yn = np.empty(self.channels)
         self._yp = np.empty(self.channels)
         self._yn_col, self._yp_col = self._yn[:, None], self._yp[:, None]
+        self._v_col = self._v[:, None]
         self._tmp2 = np.empty_like(self._tmp)
         self._nominal = self._factors(self.dt)
         self.reset()
@@ -588,23 +589,27 @@ class FractionalIntegralBank(_SoeBank):
             self._started = True
             res.fill(0.0)
             return res
-        L[0] = self._v
-        h2 = self._h2
-        for k in range(1, self._levels):               # running trapezoid integrals
-            np.add(L[k - 1], Lp[k - 1], out=L[k])
-            np.multiply(L[k], h2, out=L[k])
-            np.add(Lp[k], L[k], out=L[k])
-        if self._m_same is None:
-            np.take(L.reshape(-1), self._pick, out=yn)
+        if self._levels == 1:                          # no integer part: y = x
+            yn_col = self._v_col
         else:
-            np.copyto(yn, L[self._m_same])
+            L[0] = self._v
+            h2 = self._h2
+            for k in range(1, self._levels):           # running trapezoid integrals
+                np.add(L[k - 1], Lp[k - 1], out=L[k])
+                np.multiply(L[k], h2, out=L[k])
+                np.add(Lp[k], L[k], out=L[k])
+            if self._m_same is None:
+                np.take(L.reshape(-1), self._pick, out=yn)
+            else:
+                np.copyto(yn, L[self._m_same])
+            yn_col = self._yn_col
         np.multiply(Y, self._E, out=Y)
-        np.multiply(self._WB, self._yn_col, out=self._tmp)
+        np.multiply(self._WB, yn_col, out=self._tmp)
         np.multiply(self._WA, self._yp_col, out=self._tmp2)
         np.add(self._tmp, self._tmp2, out=self._tmp)
         np.add(Y, self._tmp, out=Y)
         np.add.reduce(Y, axis=1, out=res)
-        np.copyto(yp, yn)
+        np.copyto(yp, self._v if self._levels == 1 else yn)
         self._L, self._Lp = Lp, L
         self._ticks += 1
         if not self._ticks % _FLUSH_EVERY:

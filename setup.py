@@ -46,6 +46,11 @@ setup(
             "dar-bench = dar_sim.bench:main",
             "dar-ablation = dar_sim.ablation:main",
             "dar-bag-recover = dar_control.recording.recover:main",
+            # ROS 2 nodes: `ros2 run dar_aifo <name>` finds these in lib/dar_aifo
+            "trajectory_planner = dar_control.nodes.trajectory_planner:main",
+            "controller = dar_control.nodes.controller:main",
+            "fault_injector = dar_sim.nodes.fault_injector:main",
+            "plant = dar_sim.nodes.plant:main",
         ],
     },
 )

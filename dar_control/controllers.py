@@ -216,6 +216,10 @@ class AifoFtsmc:
         self._sat_row = st[_SAT, :n]
         self.last = ControllerOutput(self._tau, self._e, self.s, self.U_hat, self._sat_row)
 
+    def set_torque_limit(self, limit) -> None:
+        """Change the saturation [N m] per joint (a runtime parameter of the node)."""
+        self._par[_LIM] = _gain("torque_limit", limit)
+
     def step(self, q, qdot, q_d, qdot_d, qddot_d, dt: float | None = None) -> np.ndarray:
         """Torque command for the measured state and the reference point.
 

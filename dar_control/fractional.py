@@ -436,7 +436,12 @@ class CaputoBank(_SoeBank):
             state is unchanged when it raises.
         """
         v = self._v
-        self._load("x", x, v)
+        if type(x) is np.ndarray and x.shape == v.shape and not self._has_high:
+            np.copyto(v, x)                            # fast path of _load
+            if np.dot(v, self._zeros) != 0.0:
+                self._load("x", x, v)                  # raises with the message
+        else:
+            self._load("x", x, v)
         if self._has_high:
             if xdot is None:
                 raise DomainError("xdot is required: channels "
@@ -535,13 +540,15 @@ class FractionalIntegralBank(_SoeBank):
         scale = 1.0 / _gamma(np.where(self._fpos, self._f, 1.0))
         super().__init__(beta, scale, dt, horizon, tol, dt_min)
         self._g2 = _gamma(self._f + 2.0)
+        # integer part: two (m+1, C) buffers of running integrals, current/previous by parity
         self._levels = int(self._m.max()) + 1
-        self._L = np.zeros((self._levels, self.channels))
-        self._Lp = np.zeros((self._levels, self.channels))
+        self._bufs = (np.zeros((self._levels, self.channels)), np.zeros((self._levels, self.channels)))
+        self._rows = tuple([b[k] for k in range(self._levels)] for b in self._bufs)
         self._pick = self._m * self.channels + np.arange(self.channels)
-        self._m_same = int(self._m[0]) if np.all(self._m == self._m[0]) else None
+        same = bool(np.all(self._m == self._m[0]))
+        self._mcols = tuple(b[int(self._m[0])][:, None] for b in self._bufs) if same else None
         self._yn = np.empty(self.channels)
-        self._yp = np.empty(self.channels)
+        self._yp = np.empty(self.channels)             # previous y (= x when there is no integer part)
         self._yn_col, self._yp_col = self._yn[:, None], self._yp[:, None]
         self._v_col = self._v[:, None]
         self._tmp2 = np.empty_like(self._tmp)
@@ -563,6 +570,13 @@ class FractionalIntegralBank(_SoeBank):
     def _set(self, f: tuple) -> None:
         self._E, self._WA, self._WB, self._h2 = f
 
+    def reset(self) -> None:
+        """Forget the history and return to the nominal step."""
+        super().reset()
+        for b in self._bufs:
+            b.fill(0.0)
+        self._parity = 0
+
     def step(self, x: ArrayLike, dt: float | None = None, *, out: FloatArray | None = None) -> FloatArray:
         """Advance one sample and return ``I^{r_c} x_c`` at it, shape (C,).
 
@@ -579,38 +593,41 @@ class FractionalIntegralBank(_SoeBank):
         else:
             self._check_out(out)
             res = out
-        L, Lp = self._L, self._Lp
-        yn, yp, Y = self._yn, self._yp, self._Y
+        p = self._parity
+        Y = self._Y
         if not self._started:
-            L.fill(0.0)
-            L[0] = self._v
-            np.take(L.reshape(-1), self._pick, out=yp)
-            self._L, self._Lp = Lp, L
+            self._bufs[p].fill(0.0)
+            np.copyto(self._rows[p][0], self._v)
+            np.copyto(self._yp, self._v)
+            self._parity = 1 - p
             self._started = True
             res.fill(0.0)
             return res
         if self._levels == 1:                          # no integer part: y = x
-            yn_col = self._v_col
+            yn_col, yp_col = self._v_col, self._yp_col
         else:
-            L[0] = self._v
+            cur, prv = self._rows[p], self._rows[1 - p]
+            np.copyto(cur[0], self._v)
             h2 = self._h2
             for k in range(1, self._levels):           # running trapezoid integrals
-                np.add(L[k - 1], Lp[k - 1], out=L[k])
-                np.multiply(L[k], h2, out=L[k])
-                np.add(Lp[k], L[k], out=L[k])
-            if self._m_same is None:
-                np.take(L.reshape(-1), self._pick, out=yn)
+                np.add(cur[k - 1], prv[k - 1], out=cur[k])
+                np.multiply(cur[k], h2, out=cur[k])
+                np.add(prv[k], cur[k], out=cur[k])
+            if self._mcols is not None:
+                yn_col, yp_col = self._mcols[p], self._mcols[1 - p]
             else:
-                np.copyto(yn, L[self._m_same])
-            yn_col = self._yn_col
+                np.take(self._bufs[p].reshape(-1), self._pick, out=self._yn)
+                np.take(self._bufs[1 - p].reshape(-1), self._pick, out=self._yp)
+                yn_col, yp_col = self._yn_col, self._yp_col
+            self._parity = 1 - p
         np.multiply(Y, self._E, out=Y)
         np.multiply(self._WB, yn_col, out=self._tmp)
-        np.multiply(self._WA, self._yp_col, out=self._tmp2)
+        np.multiply(self._WA, yp_col, out=self._tmp2)
         np.add(self._tmp, self._tmp2, out=self._tmp)
         np.add(Y, self._tmp, out=Y)
         np.add.reduce(Y, axis=1, out=res)
-        np.copyto(yp, self._v if self._levels == 1 else yn)
-        self._L, self._Lp = Lp, L
+        if self._levels == 1:
+            np.copyto(self._yp, self._v)
         self._ticks += 1
         if not self._ticks % _FLUSH_EVERY:
             self._flush()
@@ -716,11 +733,11 @@ class FullMemoryGL:
         n = self._n
         if n == 0:
             self._x0 = v
-        if n >= self._h.shape[1]:
+        if n >= self._h.shape[1]:                      # grow by doubling
             h = np.zeros((self.channels, 2 * self._h.shape[1]))
             h[:, :n] = self._h[:, :n]
             self._h = h
-        self._grow_g(n + 1)
+            self._grow_g(h.shape[1])
         self._h[:, n] = v - self._x0
         self._n = n + 1
         acc = np.einsum("ck,ck->c", self._g[:, n::-1] if n else self._g[:, :1], self._h[:, :n + 1])

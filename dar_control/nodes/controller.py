@@ -1,0 +1,148 @@
+"""``controller`` node: AIFO-FTSMC (dar_control.controllers) on ROS topics.
+
+Subscribes /dar/joint_states and /dar/reference, publishes
+/dar/effort_command and /dar/controller_state. A tick runs when a joint
+state arrives; in lockstep it waits for the reference with the same stamp
+(so the run equals the offline loop), in realtime it uses the latest
+reference. Safety: torque saturated by the core; if the joint states or the
+reference are older than ``stale_timeout_s`` (steady clock) the node sends
+zero torque and says so; malformed messages are rejected and counted; the
+last command on exit is zero torque.
+"""
+from __future__ import annotations
+
+from collections import OrderedDict
+
+import numpy as np
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from dar_control.controllers import CONTROLLERS, DEFAULT_CONTROLLER, AifoFtsmc, ControllerConfig
+from dar_control.adaptation import READINGS
+from dar_control.model import DualArmModel
+from dar_control.params import N_JOINTS, RobotParams
+from dar_control.recording import layout as L
+
+from .common import COMMAND_QOS, STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, run_node, \
+    validate_joint_state, validate_reference
+from .params import ParamSpec, declare_parameters
+from .shared import SCENARIO_SPECS, Freshness, effort_msg, labelled_array, scenario_data
+
+SPECS = SCENARIO_SPECS + (
+    ParamSpec("controller", DEFAULT_CONTROLLER, "Scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive",
+              choices=CONTROLLERS, read_only=True),
+    ParamSpec("alpha", 0.95, "Fractional order of the sliding surface [-]", range=(0.01, 0.99), read_only=True),
+    ParamSpec("adaptation", "derivative_integral", "Reading of the adaptation law (54)",
+              choices=[r for r in READINGS if r != "none"], read_only=True),
+    ParamSpec("integral_gain", 1.0, "c of the derivative_integral reading [-]", range=(0.0, 50.0), read_only=True),
+    ParamSpec("torque_limit", [5.0] * N_JOINTS, "Torque saturation per joint [N m]", range=(0.0, 50.0),
+              length=N_JOINTS),
+    ParamSpec("stale_timeout_s", 0.05, "Inputs older than this (steady clock) give zero torque [s]",
+              range=(0.001, 60.0)),
+)
+
+
+class ControllerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("controller")
+        self.p = declare_parameters(self, SPECS, apply=self._apply)
+        data = scenario_data(self.p["params_file"])
+        cfg = ControllerConfig.from_scenario(data, self.p["controller"], alpha=self.p["alpha"],
+                                             adaptation=self.p["adaptation"], integral_gain=self.p["integral_gain"])
+        self.core = AifoFtsmc(DualArmModel(RobotParams.from_dict(data["robot"])), cfg)
+        self._apply({"torque_limit": self.p["torque_limit"]})
+        self.lockstep = self.p["mode"] == "lockstep"
+        self.rejects = RejectCounter(self.get_logger())
+        self.state_fresh = Freshness(self.p["stale_timeout_s"])
+        self.ref_fresh = Freshness(self.p["stale_timeout_s"])
+        self.state_stamps, self.ref_stamps = MonotonicStamp(), MonotonicStamp()
+        self.refs: OrderedDict[int, tuple] = OrderedDict()   # stamp_ns -> (q_d, q̇_d, q̈_d)
+        self.pending = None                                   # lockstep: a state waiting for its reference
+        self.last_stamp = None
+        self.safe = False
+        self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, COMMAND_QOS)
+        self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, STATE_QOS)
+        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, STATE_QOS)
+        self.create_subscription(JointState, L.REFERENCE, self.on_reference, STATE_QOS)
+        if not self.lockstep:   # realtime watchdog: a silent input stream gives zero torque
+            self.create_timer(self.p["stale_timeout_s"] / 2, self.watchdog)
+        self.get_logger().info(f"{cfg.name}, alpha = {cfg.alpha}, adaptation = {cfg.adaptation}, "
+                               f"mode = {self.p['mode']}")
+
+    def _apply(self, changed: dict) -> None:
+        if "torque_limit" in changed:
+            self.core.set_torque_limit(changed["torque_limit"])
+        if "stale_timeout_s" in changed and hasattr(self, "state_fresh"):
+            self.state_fresh.timeout_s = self.ref_fresh.timeout_s = float(changed["stale_timeout_s"])
+
+    def on_reference(self, msg: JointState) -> None:
+        try:
+            r = validate_reference(msg)
+            self.ref_stamps.check(r.stamp_ns)
+        except MessageRejected as err:
+            self.rejects.reject(err.reason, err.detail)
+            return
+        self.ref_fresh.mark()
+        self.refs[r.stamp_ns] = (r.position, r.velocity, r.effort)
+        while len(self.refs) > 64:
+            self.refs.popitem(last=False)
+        if self.pending is not None and self.pending.stamp_ns in self.refs:
+            self.tick(self.pending)
+
+    def on_state(self, msg: JointState) -> None:
+        try:
+            s = validate_joint_state(msg, required=("position", "velocity"))
+            self.state_stamps.check(s.stamp_ns)
+        except MessageRejected as err:
+            self.rejects.reject(err.reason, err.detail)
+            return
+        self.state_fresh.mark()
+        if not self.lockstep or s.stamp_ns in self.refs:
+            self.tick(s)
+        else:
+            self.pending = s
+
+    def tick(self, s) -> None:
+        self.pending = None
+        if self.lockstep:
+            ref = self.refs[s.stamp_ns]
+        elif self.refs and self.ref_fresh.fresh:
+            ref = next(reversed(self.refs.values()))
+        else:
+            self.go_safe("no fresh reference")
+            return
+        dt = 0.0 if self.last_stamp is None else (s.stamp_ns - self.last_stamp) * 1e-9
+        tau = self.core.step(s.position, s.velocity, ref[0], ref[1], ref[2], dt)
+        self.last_stamp = s.stamp_ns
+        if self.safe:
+            self.get_logger().info("inputs fresh again: control resumed")
+            self.safe = False
+        self.cmd_pub.publish(effort_msg(tau))
+        last = self.core.last
+        rows = np.vstack([np.full(N_JOINTS, s.stamp_ns * 1e-9), last.e, last.s, last.U_hat, last.saturated, tau])
+        self.state_pub.publish(labelled_array(rows, L.CONTROLLER_FIELDS))
+
+    def watchdog(self) -> None:
+        if self.state_fresh.fresh and self.ref_fresh.fresh:
+            return
+        what = "joint_states" if not self.state_fresh.fresh else "reference"
+        self.go_safe(f"{what} stale ({min(self.state_fresh.age_s(), 1e9):.3f} s old)")
+
+    def go_safe(self, why: str) -> None:
+        """Zero torque (the documented safe state) while an input is stale."""
+        if not self.safe:
+            self.get_logger().warning(f"{why}: sending zero torque")
+            self.safe = True
+        self.cmd_pub.publish(effort_msg(np.zeros(N_JOINTS)))
+
+    def on_exit(self) -> None:
+        self.cmd_pub.publish(effort_msg(np.zeros(N_JOINTS)))
+
+
+def main(args=None) -> int:
+    return run_node(ControllerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,66 @@
+"""``trajectory_planner`` node: the object's path (Sec. 6.1) through inverse
+kinematics to joint references q_d, q̇_d, q̈_d on /dar/reference.
+
+lockstep: one reference per /clock tick, stamped with that time (the plant
+publishes /clock). realtime: a wall-clock timer at ``rate_hz``, the path
+starting at the first tick. After the path ends the last point is held.
+"""
+from __future__ import annotations
+
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+
+from dar_control.params import RobotParams
+from dar_control.recording import layout as L
+from dar_control.trajectory import PaperTrajectory, PathParams
+
+from .common import STATE_QOS, reference_msg, run_node, stamp_to_ns
+from .params import ParamSpec, declare_parameters
+from .shared import SCENARIO_SPECS, scenario_data
+
+SPECS = SCENARIO_SPECS + (
+    ParamSpec("arc_angle_deg", 0.0, "Phase-2 arc angle [deg] (0: the scenario's, 45)", range=(0.0, 90.0),
+              read_only=True),
+    ParamSpec("rate_hz", 1000.0, "Reference rate in realtime mode [Hz]", range=(1.0, 5000.0), read_only=True),
+)
+
+
+class PlannerNode(Node):
+    def __init__(self) -> None:
+        super().__init__("trajectory_planner")
+        self.p = declare_parameters(self, SPECS)
+        over = {"trajectory": {"arc_angle_deg": self.p["arc_angle_deg"]}} if self.p["arc_angle_deg"] else None
+        data = scenario_data(self.p["params_file"], over)
+        self.traj = PaperTrajectory(RobotParams.from_dict(data["robot"]), PathParams.from_dict(data["trajectory"]))
+        self.pub = self.create_publisher(JointState, L.REFERENCE, STATE_QOS)
+        self.t0_ns = None
+        if self.p["mode"] == "lockstep":
+            # reliable (not the TimeSource profile): a lost tick would stall lockstep
+            self.create_subscription(Clock, L.CLOCK, self.on_clock, STATE_QOS)
+        else:
+            self.create_timer(1.0 / self.p["rate_hz"], self.on_timer)
+        self.get_logger().info(f"path of {self.traj.duration:.2f} s, arc {self.traj.end_angle_deg:.1f} deg end angle, "
+                               f"mode = {self.p['mode']}")
+
+    def publish_at(self, stamp_ns: int, t_s: float) -> None:
+        q, qd, qdd = self.traj.sample(t_s)
+        self.pub.publish(reference_msg(stamp_ns, q, qd, qdd))
+
+    def on_clock(self, msg: Clock) -> None:
+        ns = stamp_to_ns(msg.clock)
+        self.publish_at(ns, ns * 1e-9)
+
+    def on_timer(self) -> None:
+        ns = self.get_clock().now().nanoseconds
+        if self.t0_ns is None:
+            self.t0_ns = ns
+        self.publish_at(ns, (ns - self.t0_ns) * 1e-9)
+
+
+def main(args=None) -> int:
+    return run_node(PlannerNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,130 @@
+"""``plant`` node: the simulated dual-arm robot (dar_sim.plant) on ROS topics.
+
+Subscribes /dar/effort_applied, publishes /dar/joint_states (effort = the
+applied torque) and, in lockstep, /clock.
+
+lockstep: once the controller, fault injector and planner are matched, the
+plant publishes the state at t = 0 and then advances exactly one step of
+``dt`` per command received, publishing /clock and the new state; after
+``duration_s`` it stops (exit code 0). realtime: a wall-clock timer at
+``rate_hz`` advances the plant by the elapsed time with the latest command;
+a command older than ``stale_timeout_s`` is replaced by zero torque.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from rclpy.node import Node
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from dar_control.nodes.common import (CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS, MessageRejected, RejectCounter,
+                                      joint_state_msg, ns_to_stamp, request_stop, run_node, validate_float_array)
+from dar_control.nodes.params import ParamSpec, declare_parameters
+from dar_control.nodes.shared import SCENARIO_SPECS, Freshness
+from dar_control.params import JOINT_NAMES, N_JOINTS
+from dar_control.recording import layout as L
+
+from ..scenario import RunOptions, build_scenario
+
+SPECS = SCENARIO_SPECS + (
+    ParamSpec("duration_s", 0.0, "Simulated time before the plant stops (0: the whole path) [s]",
+              range=(0.0, 1e6), read_only=True),
+    ParamSpec("rate_hz", 1000.0, "Step rate in realtime mode [Hz]", range=(1.0, 5000.0), read_only=True),
+    ParamSpec("min_subscribers", 2, "Lockstep: joint_states subscribers to wait for before t = 0",
+              range=(0, 32), read_only=True),
+    ParamSpec("stale_timeout_s", 0.05, "Realtime: a command older than this is replaced by zero torque [s]",
+              range=(0.001, 60.0)),
+)
+
+
+class PlantNode(Node):
+    def __init__(self) -> None:
+        super().__init__("plant")
+        self.p = declare_parameters(self, SPECS)
+        scn = build_scenario(RunOptions(params=self.p["params_file"] or None,
+                                        duration=self.p["duration_s"] or None))
+        self.plant = scn.make_plant()
+        self.dt = scn.dt
+        self.dt_ns = int(round(scn.dt * 1e9))
+        self.steps = scn.steps
+        self.k = 0
+        self.lockstep = self.p["mode"] == "lockstep"
+        self.tau = np.zeros(N_JOINTS)
+        self.rejects = RejectCounter(self.get_logger())
+        self.cmd_fresh = Freshness(self.p["stale_timeout_s"])
+        self.state_pub = self.create_publisher(JointState, L.JOINT_STATES, STATE_QOS)
+        self.clock_pub = self.create_publisher(Clock, L.CLOCK, CLOCK_PUB_QOS) if self.lockstep else None
+        self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort, COMMAND_QOS)
+        self.started = False
+        if self.lockstep:
+            self.start_timer = self.create_timer(0.01, self.try_start)
+        else:
+            self.t_wall = None
+            self.create_timer(1.0 / self.p["rate_hz"], self.on_timer)
+        self.get_logger().info(f"{self.steps} steps of {self.dt * 1e3:g} ms, mode = {self.p['mode']}")
+
+    def publish_state(self) -> None:
+        ns = self.k * self.dt_ns if self.lockstep else self.get_clock().now().nanoseconds
+        if self.clock_pub is not None:
+            self.clock_pub.publish(Clock(clock=ns_to_stamp(ns)))
+        self.state_pub.publish(joint_state_msg(JOINT_NAMES, ns, self.plant.q, self.plant.qdot, self.tau))
+
+    def try_start(self) -> None:
+        """Lockstep t = 0: wait until the loop is wired (no state may be lost)."""
+        ready = (self.state_pub.get_subscription_count() >= self.p["min_subscribers"]
+                 and self.count_publishers(L.EFFORT_APPLIED) >= 1
+                 and self.count_subscribers(L.CLOCK) >= 1 and self.count_publishers(L.REFERENCE) >= 1)
+        if ready and not self.started:
+            self.started = True
+            self.start_timer.cancel()
+            self.get_logger().info("graph ready: t = 0")
+            self.publish_state()
+
+    def on_effort(self, msg: Float64MultiArray) -> None:
+        try:
+            tau = validate_float_array(msg, N_JOINTS, "effort_applied")
+        except MessageRejected as err:
+            self.rejects.reject(err.reason, err.detail)
+            return
+        self.cmd_fresh.mark()
+        self.tau = tau
+        if self.lockstep and self.started:
+            if self.k >= self.steps:
+                return
+            self.plant.step(tau, self.dt)
+            self.k += 1
+            self.publish_state()
+            if self.k % 250 == 0:
+                self.get_logger().info(f"progress t = {self.k * self.dt:.3f} s")
+            if self.k >= self.steps:
+                self.get_logger().info(f"done: {self.k} steps, t = {self.k * self.dt:.3f} s")
+                request_stop()
+
+    def on_timer(self) -> None:
+        now = time.monotonic()
+        if self.t_wall is None:
+            self.t_wall = now
+            self.publish_state()
+            return
+        dt = min(max(now - self.t_wall, 0.5 / self.p["rate_hz"]), 2.0 / self.p["rate_hz"])
+        self.t_wall = now
+        tau = self.tau if self.cmd_fresh.fresh else np.zeros(N_JOINTS)
+        self.plant.step(tau, dt)
+        self.k += 1
+        self.publish_state()
+        if self.k % 250 == 0:
+            self.get_logger().info(f"progress t = {self.plant.t:.3f} s")
+        if self.plant.t >= self.steps * self.dt:
+            self.get_logger().info(f"done: {self.plant.t:.3f} s simulated in real time")
+            request_stop()
+
+
+def main(args=None) -> int:
+    return run_node(PlantNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,219 @@
+"""The simulation session: every node as its own process over real DDS.
+
+``run_session(options, mode, record_dir)`` starts the recorder, the plant (or
+the myRIO bridge + emulator), the fault injector, the controller and the
+planner, waits for the scenario to end (the plant stops itself), stops the
+nodes (SIGINT, then SIGTERM, then SIGKILL, each with a timeout), finalises
+the recording and computes the metrics from it (the same code and JSON as the
+offline mode). Ctrl-C stops everything cleanly and keeps the recording.
+
+Environment: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a fresh
+``ROS_DOMAIN_ID`` (an exclusive lease) unless the user set them;
+``AMENT_PREFIX_PATH`` gains the venv (the PyPI ROS wheels do not set it).
+"""
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Sequence
+
+from dar_control.errors import DarError
+
+from .scenario import RunOptions, build_scenario
+
+PLANTS = ("sim", "myrio-emulator")
+
+
+class SessionError(DarError, RuntimeError):
+    """A node died or the scenario did not finish."""
+
+
+@dataclass
+class NodeProc:
+    name: str
+    argv: list[str]
+    log: Path
+    proc: subprocess.Popen | None = None
+    code: int | None = None
+
+    def start(self, env: dict) -> None:
+        self._fh = open(self.log, "wb")
+        self.proc = subprocess.Popen(self.argv, env=env, stdout=self._fh, stderr=subprocess.STDOUT,
+                                     start_new_session=True)
+
+    def poll(self) -> int | None:
+        if self.proc is not None and self.code is None:
+            self.code = self.proc.poll()
+        return self.code
+
+    def stop(self, timeout_s: float = 5.0) -> int:
+        """SIGINT, then SIGTERM, then SIGKILL, each given ``timeout_s``."""
+        if self.proc is None:
+            return 0
+        for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
+            if self.proc.poll() is not None:
+                break
+            self.proc.send_signal(sig)
+            try:
+                self.proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                continue
+        self.code = self.proc.wait()
+        self._fh.close()
+        return self.code
+
+    def tail(self, n: int = 15) -> str:
+        try:
+            return "\n".join(self.log.read_text(errors="replace").splitlines()[-n:])
+        except OSError:
+            return ""
+
+
+def _exe(name: str) -> str:
+    """A console script of this install (the venv's bin first, then PATH)."""
+    here = Path(sys.executable).parent / name
+    return str(here) if here.exists() else (shutil.which(name) or name)
+
+
+def _ros_args(params: dict) -> list[str]:
+    out = ["--ros-args"]
+    for k, val in params.items():
+        if isinstance(val, bool):
+            val = "true" if val else "false"
+        elif isinstance(val, (list, tuple)):
+            val = "[" + ",".join(repr(float(x)) for x in val) + "]"
+        elif isinstance(val, str):
+            val = val if val else "''"
+        out += ["-p", f"{k}:={val}"]
+    return out
+
+
+def session_env(base: dict | None = None) -> tuple[dict, object | None]:
+    """The environment of the node processes and the domain lease held for them."""
+    from dar_control.nodes.common import DomainLease
+
+    env = dict(os.environ if base is None else base)
+    lease = None
+    if "ROS_DOMAIN_ID" not in env:
+        lease = DomainLease()
+        env["ROS_DOMAIN_ID"] = str(lease.domain_id)
+    env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+    if "ROS_LOCALHOST_ONLY" in env and "ROS_AUTOMATIC_DISCOVERY_RANGE" in env:
+        env.pop("ROS_LOCALHOST_ONLY")            # deprecated; it would override the range
+    parts = [p for p in env.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    if sys.prefix not in parts:
+        env["AMENT_PREFIX_PATH"] = os.pathsep.join([sys.prefix, *parts])
+    env.setdefault("PYTHONUNBUFFERED", "1")
+    return env, lease
+
+
+def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict, plant: str = "sim",
+                  params_file: str | None = None) -> list[tuple[str, list[str]]]:
+    """(name, argv) of every node of a session, recorder first."""
+    sim_time = mode == "lockstep"
+    common = {"mode": mode, "params_file": params_file or ""}
+    st = {"use_sim_time": sim_time}
+    ctrl = {**common, **st, "controller": options.controller}
+    if options.alpha is not None:
+        ctrl["alpha"] = options.alpha
+    if options.adaptation is not None:
+        ctrl["adaptation"] = options.adaptation
+    faults = {**common, **st, "faults": options.faults}
+    if options.kappa is not None:
+        faults["kappa"] = options.kappa
+    plan = {**common, **st}
+    if options.arc_angle_deg is not None:
+        plan["arc_angle_deg"] = options.arc_angle_deg
+    nodes = [("recorder", [_exe("recorder"), *_ros_args({**st, "output": str(record_dir),
+                                                          "config_json": json.dumps(config)})])]
+    if plant == "sim":
+        nodes.append(("plant", [_exe("plant"), *_ros_args({**common, "duration_s": options.duration or 0.0,
+                                                             "min_subscribers": 3})]))
+    else:
+        raise SessionError(f"--plant {plant}: not available yet; allowed {list(PLANTS[:1])}")
+    nodes += [("fault_injector", [_exe("fault_injector"), *_ros_args(faults)]),
+              ("controller", [_exe("controller"), *_ros_args(ctrl)]),
+              ("trajectory_planner", [_exe("trajectory_planner"), *_ros_args(plan)])]
+    return nodes
+
+
+def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | Path | None = None, *,
+                plant: str = "sim", progress: bool = True, timeout_s: float | None = None) -> dict:
+    """Run one session; returns {'bag': path, 'wall_time_s', 'codes': {node: exit code}}."""
+    scn = build_scenario(options)                  # validates the options before any process starts
+    config = scn.describe() | {"mode": mode, "plant": plant}
+    record_dir = Path(record_dir) if record_dir else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
+    if record_dir.exists():
+        raise SessionError(f"{record_dir} exists already, not overwriting")
+    record_dir.parent.mkdir(parents=True, exist_ok=True)
+    logs = record_dir.parent / f".{record_dir.name}.logs"
+    logs.mkdir(parents=True, exist_ok=True)
+    env, lease = session_env()
+    procs = [NodeProc(n, argv, logs / f"{n}.log") for n, argv in
+             node_commands(options, mode, record_dir, config, plant, options.params)]
+    budget = timeout_s if timeout_s is not None else 60.0 + scn.duration * (3.0 if mode == "lockstep" else 1.5)
+    t0 = time.monotonic()
+    interrupted = False
+    bar = _bar(progress, scn.duration)
+    try:
+        for p in procs:
+            p.start(env)
+        plant_proc = procs[1]
+        while plant_proc.poll() is None:
+            dead = [p for p in procs if p.poll() is not None and p is not plant_proc]
+            if dead:
+                raise SessionError(f"node {dead[0].name} exited with code {dead[0].code}:\n{dead[0].tail()}")
+            if time.monotonic() - t0 > budget:
+                raise SessionError(f"the scenario did not finish within {budget:.0f} s:\n{plant_proc.tail()}")
+            if bar is not None:
+                bar.update(_sim_time(plant_proc.log) - bar.n)
+            time.sleep(0.2)                          # a supervisor poll, not a test wait
+        if plant_proc.code != 0:
+            raise SessionError(f"node plant exited with code {plant_proc.code}:\n{plant_proc.tail()}")
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        if bar is not None:
+            bar.close()
+        codes = {}
+        for p in reversed(procs):                  # recorder last: it sees the final messages
+            codes[p.name] = p.stop()
+        if lease is not None:
+            lease.release()
+    if interrupted:
+        raise KeyboardInterrupt
+    bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
+    if bad:
+        raise SessionError(f"node(s) exited with errors: {bad} (logs in {logs})")
+    return {"bag": record_dir, "wall_time_s": time.monotonic() - t0, "codes": codes, "config": config,
+            "logs": logs, "steps": scn.steps, "sim_time_s": scn.duration}
+
+
+_PROGRESS = re.compile(rb"progress t = ([0-9.]+) s")
+
+
+def _sim_time(log: Path) -> float:
+    """The plant's last ``progress t = ... s`` log line (simulated seconds)."""
+    try:
+        with open(log, "rb") as fh:
+            fh.seek(max(0, log.stat().st_size - 4096))
+            hits = _PROGRESS.findall(fh.read())
+    except OSError:
+        return 0.0
+    return float(hits[-1]) if hits else 0.0
+
+
+def _bar(enabled: bool, total: float):
+    if not enabled or not sys.stderr.isatty():
+        return None
+    from tqdm import tqdm
+
+    return tqdm(total=round(total, 3), unit="s", desc="session", leave=False)

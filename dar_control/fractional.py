@@ -8,8 +8,9 @@ Two forms of each operator:
   tests;
 * streaming banks with explicit state and O(1) work per tick
   (:class:`CaputoBank`, :class:`FractionalIntegralBank`), for the controller
-  and the plant: C channels, one (C x K) state array, ``step()`` the only
-  mutator, ``reset()`` back to the initial state.
+  and the plant: C channels, one (C x K+1) state array (K SOE histories and
+  the last interval), ``step()`` the only mutator, ``reset()`` back to the
+  initial state.
 
 Both use the fast L1 / product-trapezoid schemes with a sum-of-exponentials
 (SOE) history (Jiang et al. 2017); the batch functions run the same
@@ -26,9 +27,9 @@ raises :class:`~dar_control.errors.DomainError` or
 
 References
 ----------
-.. [1] D. T. Tuan, Q. P. Ha, "Adaptive fractional-order integral fast terminal
+.. [1] L. A. Tuan, Q. P. Ha, "Adaptive fractional-order integral fast terminal
    sliding mode and fault-tolerant control of dual-arm robots", Robotica 42
-   (2024), Sec. 2, eq. 1-3.
+   (2024) 1476-1499, doi:10.1017/S0263574724000328; Sec. 2, eq. 1-3.
 .. [2] S. Jiang, J. Zhang, Q. Zhang, Z. Zhang, "Fast evaluation of the Caputo
    fractional derivative and its applications to fractional diffusion
    equations", Commun. Comput. Phys. 21 (2017) 650-678, arXiv:1511.03453.
@@ -138,13 +139,13 @@ def _gauss_jacobi(n: int, b: float) -> tuple[FloatArray, FloatArray]:
 def _soe_nodes(beta: float, delta: float, horizon: float, tol: float,
                n0: int, npan: int, npp: int) -> tuple[FloatArray, FloatArray]:
     # t^-beta = 1/Gamma(beta) int_0^inf s^(beta-1) exp(-s t) ds.
-    s0 = 8.0 / horizon                                  # exp(-s t) smooth on [0, s0] for t <= horizon
+    s0 = 8.0 / horizon                                   # e^(-s t) smooth on [0, s0] for t <= horizon
     smax = float(gammainccinv(beta, tol / 8.0)) / delta  # tail Q(beta, smax t) <= tol/8 for t >= delta
-    x, w = _gauss_jacobi(n0, beta - 1.0)          # weight s^(beta-1) on [0, s0]
+    x, w = _gauss_jacobi(n0, beta - 1.0)                 # weight s^(beta-1) on [0, s0]
     s_parts = [0.5 * s0 * (1.0 + x)]
     w_parts = [(0.5 * s0) ** beta * w]
     edges = np.linspace(math.log(s0), math.log(smax), npan + 1)
-    gx, gw = _gauss_legendre(npp)                            # u = ln s: s^(beta-1) ds = e^(beta u) du
+    gx, gw = _gauss_legendre(npp)                        # u = ln s: s^(beta-1) ds = e^(beta u) du
     for a, b in zip(edges[:-1], edges[1:]):
         u = 0.5 * (a + b) + 0.5 * (b - a) * gx
         s_parts.append(np.exp(u))
@@ -178,9 +179,11 @@ def _soe_build(beta: float, delta: float, horizon: float, tol: float) -> SoeKern
                 if best is None or k < best[0]:
                     best = (k, n0, npan, hi)
         panels = [2 * p for p in panels]
+        if best is None and panels[0] > 256:
+            raise DomainError(f"tol = {tol!r} cannot be met for beta = {beta!r} on [{delta!r}, {horizon!r}]")
     _, n0, npan, npp = best
-    fine = np.geomspace(delta, horizon, 4 * grid.size)
-    while True:
+    fine = np.geomspace(delta, horizon, 4 * grid.size)   # check between the search grid's points
+    for _ in range(32):
         s, w = _soe_nodes(beta, delta, horizon, tol, n0, npan, npp)
         err = _soe_error(beta, s, w, fine)
         if err <= tol:

@@ -190,8 +190,9 @@ def test_caputo_stream_equals_batch():
         assert np.max(np.abs(out[:, c] - batch)) <= 1e-12 * np.max(np.abs(batch))
 
 
-def test_integral_stream_equals_batch():
-    orders = [0.05, 1.05, 1.0, 2.35]
+@pytest.mark.parametrize("orders", [[0.05, 1.05, 1.0, 2.35], [1.2, 1.05, 1.1, 1.5], [0.35] * 4],
+                         ids=["mixed-integer-parts", "one-integer-part", "no-integer-part"])
+def test_integral_stream_equals_batch(orders):
     x, _ = _smooth(5001, DT)
     out = FractionalIntegralBank(orders, DT).run(x)
     for c, r in enumerate(orders):

@@ -24,10 +24,9 @@ from dar_control.model import DualArmModel
 from dar_control.params import N_JOINTS, RobotParams
 from dar_control.recording import layout as L
 
-from .common import COMMAND_QOS, STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, run_node, \
-    validate_joint_state, validate_reference
+from .common import COMMAND_QOS, STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, run_node
 from .params import ParamSpec, declare_parameters
-from .shared import SCENARIO_SPECS, Freshness, effort_msg, labelled_array, scenario_data
+from .shared import SCENARIO_SPECS, ArrayMessage, Freshness, read_joint_state, scenario_data
 
 SPECS = SCENARIO_SPECS + (
     ParamSpec("controller", DEFAULT_CONTROLLER, "Scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive",
@@ -61,6 +60,7 @@ class ControllerNode(Node):
         self.pending = None                                   # lockstep: a state waiting for its reference
         self.last_stamp = None
         self.safe = False
+        self.cmd_msg, self.state_msg = ArrayMessage(), ArrayMessage(L.CONTROLLER_FIELDS)
         self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, COMMAND_QOS)
         self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, STATE_QOS)
         self.create_subscription(JointState, L.JOINT_STATES, self.on_state, STATE_QOS)
@@ -78,7 +78,7 @@ class ControllerNode(Node):
 
     def on_reference(self, msg: JointState) -> None:
         try:
-            r = validate_reference(msg)
+            r = read_joint_state(msg, required=("position", "velocity", "effort"))
             self.ref_stamps.check(r.stamp_ns)
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
@@ -92,7 +92,7 @@ class ControllerNode(Node):
 
     def on_state(self, msg: JointState) -> None:
         try:
-            s = validate_joint_state(msg, required=("position", "velocity"))
+            s = read_joint_state(msg)
             self.state_stamps.check(s.stamp_ns)
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
@@ -118,10 +118,10 @@ class ControllerNode(Node):
         if self.safe:
             self.get_logger().info("inputs fresh again: control resumed")
             self.safe = False
-        self.cmd_pub.publish(effort_msg(tau))
+        self.cmd_pub.publish(self.cmd_msg.make(tau))
         last = self.core.last
         rows = np.vstack([np.full(N_JOINTS, s.stamp_ns * 1e-9), last.e, last.s, last.U_hat, last.saturated, tau])
-        self.state_pub.publish(labelled_array(rows, L.CONTROLLER_FIELDS))
+        self.state_pub.publish(self.state_msg.make(rows))
 
     def watchdog(self) -> None:
         if self.state_fresh.fresh and self.ref_fresh.fresh:
@@ -134,10 +134,10 @@ class ControllerNode(Node):
         if not self.safe:
             self.get_logger().warning(f"{why}: sending zero torque")
             self.safe = True
-        self.cmd_pub.publish(effort_msg(np.zeros(N_JOINTS)))
+        self.cmd_pub.publish(self.cmd_msg.make(np.zeros(N_JOINTS)))
 
     def on_exit(self) -> None:
-        self.cmd_pub.publish(effort_msg(np.zeros(N_JOINTS)))
+        self.cmd_pub.publish(self.cmd_msg.make(np.zeros(N_JOINTS)))
 
 
 def main(args=None) -> int:

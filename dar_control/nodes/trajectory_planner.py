@@ -15,9 +15,9 @@ from dar_control.params import RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import PaperTrajectory, PathParams
 
-from .common import STATE_QOS, reference_msg, run_node, stamp_to_ns
+from .common import STATE_QOS, run_node, stamp_to_ns
 from .params import ParamSpec, declare_parameters
-from .shared import SCENARIO_SPECS, scenario_data
+from .shared import SCENARIO_SPECS, JointStateMessage, scenario_data
 
 SPECS = SCENARIO_SPECS + (
     ParamSpec("arc_angle_deg", 0.0, "Phase-2 arc angle [deg] (0: the scenario's, 45)", range=(0.0, 90.0),
@@ -33,6 +33,7 @@ class PlannerNode(Node):
         over = {"trajectory": {"arc_angle_deg": self.p["arc_angle_deg"]}} if self.p["arc_angle_deg"] else None
         data = scenario_data(self.p["params_file"], over)
         self.traj = PaperTrajectory(RobotParams.from_dict(data["robot"]), PathParams.from_dict(data["trajectory"]))
+        self.msg = JointStateMessage()
         self.pub = self.create_publisher(JointState, L.REFERENCE, STATE_QOS)
         self.t0_ns = None
         if self.p["mode"] == "lockstep":
@@ -45,7 +46,7 @@ class PlannerNode(Node):
 
     def publish_at(self, stamp_ns: int, t_s: float) -> None:
         q, qd, qdd = self.traj.sample(t_s)
-        self.pub.publish(reference_msg(stamp_ns, q, qd, qdd))
+        self.pub.publish(self.msg.make(stamp_ns, q, qd, qdd))   # effort = q̈_d [rad/s²]
 
     def on_clock(self, msg: Clock) -> None:
         ns = stamp_to_ns(msg.clock)

@@ -24,9 +24,9 @@ from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import DarError
 from dar_control.nodes.common import (COMMAND_QOS, STATE_QOS, MessageRejected, RejectCounter, run_node,
-                                      validate_float_array, validate_joint_state)
+                                      validate_float_array)
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.shared import SCENARIO_SPECS, effort_msg, labelled_array, scenario_data
+from dar_control.nodes.shared import SCENARIO_SPECS, ArrayMessage, read_joint_state, scenario_data
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
 
@@ -51,6 +51,7 @@ class FaultInjectorNode(Node):
         self.states: deque = deque(maxlen=64)
         self.commands: deque = deque(maxlen=64)
         self.t0_ns = None
+        self.applied_msg, self.fault_msg = ArrayMessage(), ArrayMessage(L.FAULT_FIELDS)
         self.applied_pub = self.create_publisher(Float64MultiArray, L.EFFORT_APPLIED, COMMAND_QOS)
         self.fault_pub = self.create_publisher(Float64MultiArray, L.FAULT, STATE_QOS)
         self.create_subscription(JointState, L.JOINT_STATES, self.on_state, STATE_QOS)
@@ -75,7 +76,7 @@ class FaultInjectorNode(Node):
 
     def on_state(self, msg: JointState) -> None:
         try:
-            s = validate_joint_state(msg, required=("position", "velocity"))
+            s = read_joint_state(msg)
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
             return
@@ -101,16 +102,16 @@ class FaultInjectorNode(Node):
             s = self.states.popleft() if self.lockstep else self.states[-1]
             t = (s.stamp_ns - self.t0_ns) * 1e-9
             applied, added = self.injector.apply(t, s.position, s.velocity, tau)
-            self.applied_pub.publish(effort_msg(applied))
+            self.applied_pub.publish(self.applied_msg.make(applied))
             eta = np.zeros(N_JOINTS)
             if self.injector.enabled:
                 for f in self.injector.faults:
                     eta[f.joint - 1] = max(eta[f.joint - 1], f.evolution(t))
             rows = np.vstack([np.full(N_JOINTS, s.stamp_ns * 1e-9), added, eta])
-            self.fault_pub.publish(labelled_array(rows, L.FAULT_FIELDS))
+            self.fault_pub.publish(self.fault_msg.make(rows))
 
     def on_exit(self) -> None:
-        self.applied_pub.publish(effort_msg(np.zeros(N_JOINTS)))
+        self.applied_pub.publish(self.applied_msg.make(np.zeros(N_JOINTS)))
 
 
 def main(args=None) -> int:

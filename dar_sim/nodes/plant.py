@@ -21,10 +21,10 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.nodes.common import (CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS, MessageRejected, RejectCounter,
-                                      joint_state_msg, ns_to_stamp, request_stop, run_node, validate_float_array)
+                                      request_stop, run_node, validate_float_array)
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.shared import SCENARIO_SPECS, Freshness
-from dar_control.params import JOINT_NAMES, N_JOINTS
+from dar_control.nodes.shared import SCENARIO_SPECS, Freshness, JointStateMessage
+from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
 
 from ..scenario import RunOptions, build_scenario
@@ -55,6 +55,7 @@ class PlantNode(Node):
         self.tau = np.zeros(N_JOINTS)
         self.rejects = RejectCounter(self.get_logger())
         self.cmd_fresh = Freshness(self.p["stale_timeout_s"])
+        self.state_msg, self.clock_msg = JointStateMessage(), Clock()
         self.state_pub = self.create_publisher(JointState, L.JOINT_STATES, STATE_QOS)
         self.clock_pub = self.create_publisher(Clock, L.CLOCK, CLOCK_PUB_QOS) if self.lockstep else None
         self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort, COMMAND_QOS)
@@ -69,8 +70,9 @@ class PlantNode(Node):
     def publish_state(self) -> None:
         ns = self.k * self.dt_ns if self.lockstep else self.get_clock().now().nanoseconds
         if self.clock_pub is not None:
-            self.clock_pub.publish(Clock(clock=ns_to_stamp(ns)))
-        self.state_pub.publish(joint_state_msg(JOINT_NAMES, ns, self.plant.q, self.plant.qdot, self.tau))
+            self.clock_msg.clock.sec, self.clock_msg.clock.nanosec = divmod(ns, 1_000_000_000)
+            self.clock_pub.publish(self.clock_msg)
+        self.state_pub.publish(self.state_msg.make(ns, self.plant.q, self.plant.qdot, self.tau))
 
     def try_start(self) -> None:
         """Lockstep t = 0: wait until the loop is wired (no state may be lost)."""

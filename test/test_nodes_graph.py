@@ -1,0 +1,143 @@
+"""The node graph as real processes over DDS (issue 3): lockstep equals the
+offline loop, each node survives malformed input, stale inputs give zero
+torque, bad parameters stop start-up. Every wait has a timeout."""
+import math
+
+import numpy as np
+import pytest
+from rosgraph_msgs.msg import Clock
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from dar_control.nodes.common import STATE_QOS, joint_state_msg
+from dar_control.recording import layout as L
+from dar_sim.offline import run_offline
+from dar_sim.scenario import RunOptions, build_scenario
+from ros_harness import wait_until
+
+pytestmark = pytest.mark.ros
+
+NAMES = ("q1", "q2", "q3", "q4")
+Q0 = np.array([0.0, 5 * math.pi / 6, math.pi, -5 * math.pi / 6])
+Z = np.zeros(4)
+
+
+def start(ros_env, name, **params):
+    args = ["--ros-args"] + [a for k, val in params.items() for a in ("-p", f"{k}:={val}")]
+    return ros_env.start_script(name, *args, name=name)
+
+
+def test_lockstep_equals_offline(ros_env):
+    """Joint positions of the ROS graph in lockstep equal the offline loop's to 1e-9 rad at every step."""
+    duration = 0.3
+    probe = ros_env.probe()
+    probe.subscribe(L.JOINT_STATES, JointState, STATE_QOS)
+    nodes = [start(ros_env, "plant", duration_s=duration, min_subscribers=3),
+             start(ros_env, "fault_injector", use_sim_time="true"),
+             start(ros_env, "controller", use_sim_time="true"),
+             start(ros_env, "trajectory_planner", use_sim_time="true")]
+    n = int(round(duration / 1e-3))
+    msgs = probe.wait_for_messages(L.JOINT_STATES, JointState, count=n + 1, timeout=240.0)
+    assert nodes[0].wait(timeout=30.0) == 0                  # the plant stops itself at the end
+    q_ros = np.array([m.position for m in msgs[:n]])
+    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs[:n]])
+    np.testing.assert_array_equal(stamps, np.arange(n) * 1_000_000)
+    off = run_offline(build_scenario(RunOptions(duration=duration)))
+    assert np.abs(q_ros - off.run.q).max() <= 1e-9
+
+
+def _state(stamp_ns, q=Q0, names=NAMES, v=Z):
+    return joint_state_msg(names, stamp_ns, q, v, Z)
+
+
+def _malformed_states():
+    bad = [_state(1, q=np.array([np.nan, 0, 0, 0])), _state(2, names=("q1", "q2", "q3", "x")),
+           _state(3, names=("q1", "q1", "q3", "q4"))]
+    short = _state(4)
+    short.position = [0.0, 1.0]
+    bad.append(short)
+    return bad
+
+
+def test_controller_survives_malformed_input_and_goes_safe_when_stale(ros_env):
+    probe = ros_env.probe()
+    probe.subscribe(L.EFFORT_COMMAND, Float64MultiArray, STATE_QOS)
+    node = start(ros_env, "controller", mode="realtime", stale_timeout_s=0.2)
+    probe.wait_for_subscribers(L.JOINT_STATES, timeout=60.0)
+    probe.wait_for_subscribers(L.REFERENCE, timeout=60.0)
+    for m in _malformed_states():
+        probe.publish(L.JOINT_STATES, m, STATE_QOS)
+        probe.publish(L.REFERENCE, m, STATE_QOS)
+    backwards = [_state(5_000_000), _state(4_000_000)]          # stamps going backwards
+    for m in backwards:
+        probe.publish(L.JOINT_STATES, m, STATE_QOS)
+    node.wait_for_output("reject", timeout=30.0)
+    assert node.alive()
+    # a valid pair gives a command
+    probe.clear(L.EFFORT_COMMAND)
+    ref = joint_state_msg(NAMES, 6_000_000, Q0, Z, Z)
+    probe.publish(L.REFERENCE, ref, STATE_QOS)
+    probe.publish(L.JOINT_STATES, _state(6_000_000), STATE_QOS)
+    cmds = probe.wait_for_messages(L.EFFORT_COMMAND, Float64MultiArray, count=1, timeout=30.0)
+    assert len(cmds[-1].data) == 4 and all(math.isfinite(x) for x in cmds[-1].data)
+    # then silence: the watchdog sends zero torque and says so
+    node.wait_for_output("sending zero torque", timeout=30.0)
+    wait_until(lambda: any(list(m.data) == [0.0] * 4 for m in probe.messages(L.EFFORT_COMMAND)), 30.0,
+               "a zero-torque command")
+    assert node.stop() == 0
+
+
+def test_fault_injector_survives_malformed_input(ros_env):
+    probe = ros_env.probe()
+    probe.subscribe(L.EFFORT_APPLIED, Float64MultiArray, STATE_QOS)
+    node = start(ros_env, "fault_injector", mode="realtime")
+    probe.wait_for_subscribers(L.EFFORT_COMMAND, timeout=60.0)
+    for m in _malformed_states():
+        probe.publish(L.JOINT_STATES, m, STATE_QOS)
+    for data in ([1.0, 2.0], [float("nan")] * 4, []):
+        probe.publish(L.EFFORT_COMMAND, Float64MultiArray(data=data), STATE_QOS)
+    node.wait_for_output("reject", timeout=30.0)
+    probe.publish(L.JOINT_STATES, _state(1_000_000), STATE_QOS)
+    probe.publish(L.EFFORT_COMMAND, Float64MultiArray(data=[0.1, 0.2, 0.3, 0.4]), STATE_QOS)
+    out = probe.wait_for_messages(L.EFFORT_APPLIED, Float64MultiArray, count=1, timeout=30.0)
+    assert list(out[-1].data) == pytest.approx([0.1, 0.2, 0.3, 0.4])   # t = 0 < fault onsets
+    # a runtime set that breaks an invariant is refused, a valid one applied
+    bad = probe.set_parameters("fault_injector", {"kappa": -1.0})
+    assert not bad[0].successful
+    good = probe.set_parameters("fault_injector", {"enabled": False})
+    assert good[0].successful
+    assert node.alive() and node.stop() == 0
+
+
+def test_plant_survives_malformed_commands(ros_env):
+    probe = ros_env.probe()
+    probe.subscribe(L.JOINT_STATES, JointState, STATE_QOS)
+    node = start(ros_env, "plant", mode="realtime", rate_hz=200.0, duration_s=30.0)
+    probe.wait_for_subscribers(L.EFFORT_APPLIED, timeout=60.0)
+    for data in ([1.0], [float("inf")] * 4, [0.0] * 5):
+        probe.publish(L.EFFORT_APPLIED, Float64MultiArray(data=data), STATE_QOS)
+    node.wait_for_output("reject", timeout=30.0)
+    probe.wait_for_messages(L.JOINT_STATES, JointState, count=20, timeout=30.0)
+    assert node.alive() and node.stop() == 0
+
+
+def test_planner_publishes_the_path_start_on_clock(ros_env):
+    probe = ros_env.probe()
+    probe.subscribe(L.REFERENCE, JointState, STATE_QOS)
+    start(ros_env, "trajectory_planner")
+    probe.wait_for_subscribers(L.CLOCK, timeout=60.0)
+    probe.publish(L.CLOCK, Clock(), STATE_QOS)
+    (ref,) = probe.wait_for_messages(L.REFERENCE, JointState, count=1, timeout=30.0)[:1]
+    assert list(ref.name) == list(NAMES)
+    np.testing.assert_allclose(ref.position, Q0, atol=1e-12)
+    np.testing.assert_allclose(ref.effort, 0.0, atol=1e-12)   # q̈_d at t = 0
+
+
+@pytest.mark.parametrize("node, param, value", [("controller", "alpha", "1.5"),
+                                                ("controller", "controller", "scheme3"),
+                                                ("fault_injector", "kappa", "-2.0"),
+                                                ("plant", "mode", "fast")])
+def test_bad_parameter_stops_start_up(ros_env, node, param, value):
+    p = start(ros_env, node, **{param: value})
+    assert p.wait(timeout=60.0) == 2
+    assert param in p.output()

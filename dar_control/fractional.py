@@ -84,8 +84,8 @@ def _derivative_orders(name: str, orders: ArrayLike) -> FloatArray:
         raise DimensionError(f"{name} must be a non-empty 1-D sequence, got shape {arr.shape}")
     bad = (arr <= 0.0) | (arr >= 2.0) | (arr == 1.0)
     if bad.any():
-        raise DomainError(f"{name} = {arr[bad][0]!r} (channel {int(np.argmax(bad))}) is out of "
-                          "range; allowed (0, 1) or (1, 2)")
+        where = f" (channel {int(np.argmax(bad))})" if arr.size > 1 else ""
+        raise DomainError(f"{name} = {float(arr[bad][0])!r}{where} is out of range; allowed (0, 1) or (1, 2)")
     return arr
 
 
@@ -95,8 +95,8 @@ def _integral_orders(name: str, orders: ArrayLike) -> FloatArray:
         raise DimensionError(f"{name} must be a non-empty 1-D sequence, got shape {arr.shape}")
     bad = arr <= 0.0
     if bad.any():
-        raise DomainError(f"{name} = {arr[bad][0]!r} (channel {int(np.argmax(bad))}) is out of "
-                          "range; allowed (0, inf)")
+        where = f" (channel {int(np.argmax(bad))})" if arr.size > 1 else ""
+        raise DomainError(f"{name} = {float(arr[bad][0])!r}{where} is out of range; allowed (0, inf)")
     return arr
 
 
@@ -675,7 +675,8 @@ class FullMemoryGL:
     subtracting ``x_0`` is the Caputo correction (without it the sum is the
     Riemann-Liouville derivative). Channels with order in (1, 2) apply order
     ``r - 1`` to ``xdot``, like :class:`CaputoBank`. First order in dt.
-    Uniform step only; keeps every sample (memory grows by 8 C bytes per tick).
+    Uniform step only; keeps every sample and coefficient (memory grows by
+    16 C bytes per tick).
 
     Parameters
     ----------
@@ -1027,7 +1028,7 @@ def mittag_leffler(z: ArrayLike, alpha: float, beta: float = 1.0) -> FloatArray 
     contour plus the residues of the poles left of it [3]_ (target 1e-15;
     about 1e-13 relative measured, see ``docs/numerics.md``). For ``z < 0``
     and ``alpha <= 1`` the contour does not depend on z and the evaluation is
-    vectorised; other arguments are evaluated one at a time (~50 us each).
+    vectorised; other arguments are evaluated one at a time (~0.1 ms each).
     ``E_{1,1}(z) = exp(z)`` exactly.
     """
     alpha = _v.in_range("alpha", alpha, 0.0, 2.0, lo_open=True)

@@ -14,6 +14,17 @@ full_memory_gl_step_us_at_1e5
     100 s at 1 kHz.
 offline_real_time_factor
     simulated time / wall time of the default offline scenario.
+lockstep_steps_per_s, bare_ring_steps_per_s
+    steps per second of the full node graph in lockstep (4 processes:
+    plant, fault injector, controller, planner; from the plant's progress
+    log) and laps per second of a bare 4-process rclpy ring with no work,
+    measured in the same run (dar_sim.ros_bench).
+realtime_on_time_fraction_500hz / _1khz, bare_loop_on_time_fraction_500hz / _1khz
+    fraction of /dar/joint_states intervals within ±20 % of the period with
+    the graph in realtime mode, beside a bare two-process timer loop: this VM
+    stalls 100-300 ms a few times a minute, so only the ratio means something.
+recorder_msgs_per_s, bridge_frames_per_s, bridge_round_trip_us_p99
+    the recorder node and the myRIO bridge (when those modules are present).
 """
 from __future__ import annotations
 
@@ -97,15 +108,127 @@ def bench_offline() -> dict:
             "offline_sim_time_s": scn.duration}
 
 
+def _graph(mode: str, seconds: float, rate_hz: float = 1000.0):
+    """Start the four nodes of a session (no recorder); yield the env and the plant's log."""
+    import contextlib
+    import tempfile
+
+    from .session import NodeProc, _exe, _ros_args, session_env
+
+    @contextlib.contextmanager
+    def run():
+        env, lease = session_env({k: v for k, v in __import__("os").environ.items() if k != "ROS_DOMAIN_ID"})
+        tmp = Path(tempfile.mkdtemp(prefix="dar_bench_"))
+        st = {"use_sim_time": mode == "lockstep", "mode": mode}
+        procs = [NodeProc("plant", [_exe("plant"), *_ros_args({"mode": mode, "duration_s": seconds,
+                                                                 "rate_hz": rate_hz, "min_subscribers": 2})],
+                          tmp / "plant.log"),
+                 NodeProc("fault_injector", [_exe("fault_injector"), *_ros_args(st)], tmp / "fi.log"),
+                 NodeProc("controller", [_exe("controller"), *_ros_args(st)], tmp / "c.log"),
+                 NodeProc("trajectory_planner", [_exe("trajectory_planner"), *_ros_args({**st, "rate_hz": rate_hz})],
+                          tmp / "tp.log")]
+        try:
+            for p in procs:
+                p.start(env)
+            yield env, procs
+        finally:
+            for p in reversed(procs):
+                p.stop()
+            if lease is not None:
+                lease.release()
+    return run()
+
+
+def bench_lockstep(seconds: float = 4.0) -> dict:
+    import re
+
+    with _graph("lockstep", seconds) as (_, procs):
+        code = procs[0].proc.wait(timeout=120 + seconds * 20)
+        text = procs[0].log.read_text()
+    marks = [(float(w), float(t)) for w, t in re.findall(r"\[(\d+\.\d+)\] \[plant\]: progress t = ([0-9.]+) s", text)]
+    if code != 0 or len(marks) < 3:
+        return {"lockstep_steps_per_s": None}
+    (w0, t0), (w1, t1) = marks[1], marks[-1]          # skip the first quarter second (start-up)
+    return {"lockstep_steps_per_s": (t1 - t0) / 1e-3 / (w1 - w0)}
+
+
+def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2) -> float | None:
+    """On-time fraction of /dar/joint_states intervals with the graph in realtime mode."""
+    import os
+
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+
+    from dar_control.nodes.common import STATE_QOS
+
+    with _graph("realtime", seconds + 30.0, rate_hz) as (env, procs):
+        ctx = rclpy.Context()
+        rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
+        try:
+            node = rclpy.create_node("dar_bench_probe", context=ctx)
+            arrivals: list[float] = []
+            node.create_subscription(JointState, "/dar/joint_states", lambda m: arrivals.append(time.monotonic()),
+                                     STATE_QOS)
+            exe = SingleThreadedExecutor(context=ctx)
+            exe.add_node(node)
+            deadline = time.monotonic() + 60.0
+            while len(arrivals) < 50 and time.monotonic() < deadline:     # graph up and running
+                exe.spin_once(timeout_sec=0.1)
+            arrivals.clear()
+            end = time.monotonic() + seconds
+            while time.monotonic() < end:
+                exe.spin_once(timeout_sec=0.05)
+        finally:
+            rclpy.try_shutdown(context=ctx)
+    if len(arrivals) < 10:
+        return None
+    dt = np.diff(arrivals)
+    period = 1.0 / rate_hz
+    return float(np.mean(np.abs(dt - period) <= tolerance * period))
+
+
+def bench_ros() -> dict:
+    from . import ros_bench
+
+    out = {"bare_ring_steps_per_s": ros_bench.bare_ring_steps_per_s(steps=3000)["steps_per_s"]}
+    out.update(bench_lockstep())
+    for hz, tag in ((500.0, "500hz"), (1000.0, "1khz")):
+        out[f"bare_loop_on_time_fraction_{tag}"] = ros_bench.bare_loop_on_time_fraction(hz)["on_time_fraction"]
+        out[f"realtime_on_time_fraction_{tag}"] = bench_realtime(hz)
+    return out
+
+
+def bench_optional() -> dict:
+    out = {}
+    try:
+        from dar_control.nodes.recorder import record_bench
+
+        out["recorder_msgs_per_s"] = record_bench(5.0)
+    except ImportError:
+        pass
+    try:
+        from dar_control.hardware.bench import bridge_bench
+
+        out.update(bridge_bench(5.0))
+    except ImportError:
+        pass
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="dar-bench", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--ticks", type=int, default=1_000_000, help="controller ticks (default: %(default)s)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the figures as JSON")
+    p.add_argument("--no-ros", action="store_true", help="core figures only (no node processes)")
     a = p.parse_args(argv)
     figures: dict = {}
-    for name, fn in (("offline", bench_offline), ("full-memory GL", bench_full_memory_gl),
-                     ("controller", lambda: bench_controller(a.ticks))):
+    parts = [("offline", bench_offline), ("full-memory GL", bench_full_memory_gl),
+             ("controller", lambda: bench_controller(a.ticks))]
+    if not a.no_ros:
+        parts += [("ROS graph", bench_ros), ("recorder and bridge", bench_optional)]
+    for name, fn in parts:
         print(f"measuring {name} ...", file=sys.stderr)
         figures.update(fn())
     width = max(map(len, figures))

@@ -1,13 +1,14 @@
 """``dar-sim``: run one simulation of the paper's scenario and print its metrics.
 
-With no options: scheme 2 adaptive, alpha = 0.95, the paper's faults, the
-whole path.
+With no options: the ROS node graph in lockstep (every node its own process,
+recorded to runs/<timestamp>/), scheme 2 adaptive, alpha = 0.95, the paper's
+faults, the whole path. The metrics are computed from the recording, with the
+same code and JSON as ``--mode offline``.
 """
 from __future__ import annotations
 
 import argparse
 import json
-import math
 import sys
 from pathlib import Path
 
@@ -18,14 +19,19 @@ from dar_control.adaptation import READINGS
 from .scenario import RunOptions, build_scenario
 from .sensor import SensorConfig
 
-MODES = ("offline",)
+MODES = ("lockstep", "realtime", "offline")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="dar-sim", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--mode", choices=MODES, default="offline",
-                   help="offline: plain loop over the core objects, no ROS (default: %(default)s)")
+    p.add_argument("--mode", choices=MODES, default="lockstep",
+                   help="lockstep: the ROS graph on sim time, deterministic; realtime: wall-clock timers; "
+                        "offline: a plain loop over the core objects, no ROS (default: %(default)s)")
+    p.add_argument("--record", default=None, metavar="DIR",
+                   help="bag directory (default: runs/<timestamp>/ for ROS modes; offline records only if given)")
+    p.add_argument("--plant", choices=("sim", "myrio-emulator"), default="sim",
+                   help="what sits behind effort_applied: the simulated plant, or the myRIO bridge + emulator")
     p.add_argument("--controller", choices=CONTROLLERS, default=DEFAULT_CONTROLLER,
                    help="scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive (default: %(default)s)")
     p.add_argument("--alpha", type=float, default=None, help="fractional order of the surface, (0, 1) (default: 0.95)")
@@ -57,22 +63,43 @@ def main(argv: list[str] | None = None) -> int:
     from dar_control.analysis.metrics import run_metrics
     from dar_control.analysis.table import format_text
 
-    from .offline import run_offline
-
+    opts = options_from_args(a)
     try:
-        scn = build_scenario(options_from_args(a))
-        res = run_offline(scn, progress=not a.no_progress and sys.stderr.isatty())
+        scn = build_scenario(opts)
+        if a.mode == "offline":
+            from .offline import run_offline
+
+            res = run_offline(scn, progress=not a.no_progress and sys.stderr.isatty())
+            run, wall, steps = res.run, res.wall_time_s, res.steps
+            if a.record:
+                from dar_control.recording.run_io import write_run
+
+                write_run(run, a.record, config=scn.describe() | {"mode": "offline"})
+        else:
+            from dar_control.recording.run_io import load_run
+
+            from .session import run_session
+
+            out = run_session(opts, a.mode, a.record, plant=a.plant, progress=not a.no_progress)
+            run, wall = load_run(out["bag"]), out["wall_time_s"]
+            steps = run.n_samples
+            a.record = str(out["bag"])
     except DarError as exc:
         print(f"dar-sim: error: {exc}", file=sys.stderr)
         return 2
-    metrics = run_metrics(res.run)
-    metrics.update(sim_time_s=scn.duration, wall_time_s=res.wall_time_s, steps=res.steps,
-                   real_time_factor=scn.duration / res.wall_time_s if res.wall_time_s > 0 else math.inf,
-                   config=scn.describe())
-    print(format_text(metrics, title=f"{scn.controller_config.name}, alpha = {scn.controller_config.alpha}, "
-                                     f"faults = {a.faults}"))
-    print(f"\n{res.steps} steps, {scn.duration:.2f} s simulated in {res.wall_time_s:.2f} s wall "
-          f"(real-time factor {metrics['real_time_factor']:.0f})")
+    except KeyboardInterrupt:
+        print("dar-sim: interrupted; the nodes were stopped and the recording kept", file=sys.stderr)
+        return 130
+    metrics = run_metrics(run)
+    metrics.update(mode=a.mode, sim_time_s=scn.duration, wall_time_s=wall, steps=steps,
+                   real_time_factor=scn.duration / wall if wall > 0 else None,
+                   bag=a.record, config=scn.describe())
+    cc = scn.controller_config
+    print(format_text(metrics, title=f"{cc.name}, alpha = {cc.alpha}, faults = {a.faults}, mode = {a.mode}"))
+    print(f"\n{steps} steps, {scn.duration:.2f} s simulated in {wall:.2f} s wall"
+          + (f" (real-time factor {metrics['real_time_factor']:.1f})" if metrics["real_time_factor"] else ""))
+    if a.record:
+        print(f"recording: {a.record}")
     if a.metrics_json:
         Path(a.metrics_json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.metrics_json).write_text(json.dumps(metrics, indent=2, allow_nan=False))

@@ -20,6 +20,7 @@ from __future__ import annotations
 import math
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pytest
@@ -558,8 +559,6 @@ def test_core_does_not_import_rclpy():
 # --------------------------------------------------------------------------- figures for docs/numerics.md
 
 def _report() -> None:  # pragma: no cover - run by hand
-    import timeit
-
     print("max scaled error over t in [1, 10] s at dt = 1e-3")
     for name, r, a in list(_cases_low()) + list(_cases_high()):
         print(f"  D^{r:<5} {name}{'' if a is None else f'(a={a})':8s} {derivative_error(name, r, a):.2e}")
@@ -574,16 +573,23 @@ def _report() -> None:  # pragma: no cover - run by hand
     for beta in (0.05, 0.1, 0.2, 0.35, 0.65, 0.8, 0.9, 0.95):
         k = sum_of_exponentials(beta, 5e-4)
         print(f"  beta {beta:<5} K = {k.size:3d}  max rel error {k.max_rel_error:.1e}")
-    bank = CaputoBank([0.95] * 4 + [0.05] * 8, 1e-3)
-    x = np.random.default_rng(0).standard_normal(12)
-    bank.step(x)
-    n = 20000
-    per = min(timeit.repeat(lambda: bank.step(x), number=n, repeat=7)) / n
-    print(f"CaputoBank(4 x 0.95 + 8 x 0.05).step: {per * 1e6:.1f} us (best of 7 x {n})")
-    ib = FractionalIntegralBank([1.05] * 4, 1e-3)
-    ib.step(x[:4])
-    per = min(timeit.repeat(lambda: ib.step(x[:4]), number=n, repeat=7)) / n
-    print(f"FractionalIntegralBank(4 x 1.05).step: {per * 1e6:.1f} us")
+    xs = np.random.default_rng(0).standard_normal((4096, 12))
+
+    def cost(bank, width, n=100_000, reps=5):
+        """Best-of-reps CPU time per step (thread_time: excludes preemption by other processes)."""
+        bank.step(xs[0, :width])
+        best = math.inf
+        for _ in range(reps):
+            t0 = time.thread_time()
+            for k in range(n):
+                bank.step(xs[k & 4095, :width])
+            best = min(best, (time.thread_time() - t0) / n)
+        return best * 1e6
+
+    print(f"CaputoBank(4 x 0.95 + 8 x 0.05).step: {cost(CaputoBank([0.95] * 4 + [0.05] * 8, 1e-3), 12):.1f} us")
+    print(f"CaputoBank(4 x 0.95).step:            {cost(CaputoBank([0.95] * 4, 1e-3), 4):.1f} us")
+    print(f"FractionalIntegralBank(4 x 1.05).step: {cost(FractionalIntegralBank([1.05] * 4, 1e-3), 4):.1f} us")
+    print(f"FractionalIntegralBank(4 x 0.35).step: {cost(FractionalIntegralBank([0.35] * 4, 1e-3), 4):.1f} us")
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -91,7 +91,7 @@ def test_same_options_same_run():
 
 def test_cli_writes_the_metrics_contract(tmp_path, capsys):
     out = tmp_path / "m.json"
-    assert dar_sim_main(["--duration", "6", "--metrics-json", str(out), "--no-progress"]) == 0
+    assert dar_sim_main(["--mode", "offline", "--duration", "6", "--metrics-json", str(out), "--no-progress"]) == 0
     m = json.loads(out.read_text())
     for key in ("joints", "sim_time_s", "wall_time_s", "steps", "fault_deviation_deg", "peak_torque_nm",
                 "torque_total_variation"):
@@ -104,5 +104,5 @@ def test_cli_writes_the_metrics_contract(tmp_path, capsys):
 
 
 def test_cli_rejects_bad_options(capsys):
-    assert dar_sim_main(["--alpha", "1.5", "--no-progress"]) == 2
+    assert dar_sim_main(["--mode", "offline", "--alpha", "1.5", "--no-progress"]) == 2
     assert "alpha" in capsys.readouterr().err

@@ -1,8 +1,10 @@
 """``trajectory_planner`` node: the object's path (Sec. 6.1) through inverse
 kinematics to joint references q_d, q̇_d, q̈_d on /dar/reference.
 
-lockstep: one reference per /clock tick, stamped with that time (the plant
-publishes /clock). realtime: a wall-clock timer at ``rate_hz``, the path
+lockstep: on each /clock tick t the planner publishes the point of the next
+step, t + dt (and, on the first tick, that of t too), so the reference is
+waiting at the controller before the plant's next state: the planner is off
+the loop's critical path (plant -> controller -> fault injector -> plant). realtime: a wall-clock timer at ``rate_hz``, the path
 starting at the first tick. After the path ends the last point is held.
 """
 from __future__ import annotations
@@ -33,6 +35,8 @@ class PlannerNode(Node):
         over = {"trajectory": {"arc_angle_deg": self.p["arc_angle_deg"]}} if self.p["arc_angle_deg"] else None
         data = scenario_data(self.p["params_file"], over)
         self.traj = PaperTrajectory(RobotParams.from_dict(data["robot"]), PathParams.from_dict(data["trajectory"]))
+        self.dt_ns = int(round(float(data.get("sim", {}).get("dt", 1e-3)) * 1e9))
+        self.last_ns = None
         self.msg = JointStateMessage()
         self.pub = self.create_publisher(JointState, L.REFERENCE, STATE_QOS)
         self.t0_ns = None
@@ -50,7 +54,11 @@ class PlannerNode(Node):
 
     def on_clock(self, msg: Clock) -> None:
         ns = stamp_to_ns(msg.clock)
-        self.publish_at(ns, ns * 1e-9)
+        if self.last_ns is None or ns <= self.last_ns:    # start (or /clock repeated at t = 0)
+            self.publish_at(ns, ns * 1e-9)
+        nxt = ns + self.dt_ns
+        self.publish_at(nxt, nxt * 1e-9)
+        self.last_ns = ns
 
     def on_timer(self) -> None:
         ns = self.get_clock().now().nanoseconds

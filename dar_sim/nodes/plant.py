@@ -61,7 +61,7 @@ class PlantNode(Node):
         self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort, COMMAND_QOS)
         self.started = False
         if self.lockstep:
-            self.start_timer = self.create_timer(0.01, self.try_start)
+            self.start_timer = self.create_timer(0.05, self.try_start)
         else:
             self.t_wall = None
             self.create_timer(1.0 / self.p["rate_hz"], self.on_timer)
@@ -75,15 +75,22 @@ class PlantNode(Node):
         self.state_pub.publish(self.state_msg.make(ns, self.plant.q, self.plant.qdot, self.tau))
 
     def try_start(self) -> None:
-        """Lockstep t = 0: wait until the loop is wired (no state may be lost)."""
-        ready = (self.state_pub.get_subscription_count() >= self.p["min_subscribers"]
-                 and self.count_publishers(L.EFFORT_APPLIED) >= 1
-                 and self.count_subscribers(L.CLOCK) >= 1 and self.count_publishers(L.REFERENCE) >= 1)
-        if ready and not self.started:
-            self.started = True
+        """Lockstep t = 0: once the joint-state subscribers are matched, publish
+        the first state (reliable: it arrives); repeat /clock at t = 0 until the
+        first command comes back, since the planner's clock subscription may
+        match later than the others (a lost tick would stall the loop)."""
+        if not self.started:
+            ready = (self.state_pub.get_subscription_count() >= self.p["min_subscribers"]
+                     and self.count_publishers(L.EFFORT_APPLIED) >= 1 and self.count_publishers(L.REFERENCE) >= 1)
+            if ready:
+                self.started = True
+                self.get_logger().info("graph ready: t = 0")
+                self.publish_state()
+        elif self.k == 0:
+            self.clock_msg.clock.sec = self.clock_msg.clock.nanosec = 0
+            self.clock_pub.publish(self.clock_msg)
+        else:
             self.start_timer.cancel()
-            self.get_logger().info("graph ready: t = 0")
-            self.publish_state()
 
     def on_effort(self, msg: Float64MultiArray) -> None:
         try:

@@ -1,0 +1,220 @@
+"""``myrio_bridge``: the ROS 2 node between the controller graph and the myRIO.
+
+    ros2 run dar_aifo myrio_bridge --ros-args --params-file config/hardware.yaml
+    myrio_bridge --ros-args -p port:=/tmp/myrio -p enabled:=true      # the emulator's link
+
+Publishes /dar/joint_states (q1..q4: position, velocity, effort = the torque
+being applied) for every fresh STATE frame, and /dar/bridge_status
+(Float64MultiArray, one dim ``field:<BRIDGE_STATUS_FIELDS>``) at
+``status_rate_hz``. Subscribes /dar/effort_applied (4 torques, N m) and sends
+one COMMAND per effort message (plus keep-alives).
+
+Stale state: no joint_states are published while the state is stale (no
+fresh STATE for ``stale_ms``): the controller must not act on it, and most
+controllers cannot read a flag; /dar/bridge_status ``stale`` = 1 says why.
+Publishing resumes with the first fresh STATE (filters re-primed).
+
+Enable / e-stop: the bool parameters ``enabled`` and ``estop`` (runtime:
+``ros2 param set /myrio_bridge enabled true``); stale efforts disable the
+outputs (docs/hardware_bringup.md). On exit a disable command is written in
+the link thread's ``finally`` and by ``on_exit``. The protocol, calibration
+and timing rules are in the ROS-free core (bridge_core, session, transport).
+"""
+from __future__ import annotations
+
+import math
+import time
+from typing import Any
+
+from rclpy.node import Node
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from dar_control.errors import ConfigError
+from dar_control.hardware import protocol as P
+from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NODE_NAME, Actuator, Backoff,
+                                              LinkState, actuator_from_params)
+from dar_control.hardware.session import HostSession, SessionConfig
+from dar_control.hardware.transport import SerialLink
+from dar_control.nodes.common import (COMMAND_QOS, EXIT_ERROR, JOINT_NAMES, STATE_QOS, TOPICS, RejectCounter,
+                                      float_array_msg, joint_state_msg, request_stop, run_node,
+                                      validate_float_array)
+from dar_control.nodes.params import ParamSpec, declare_parameters
+
+BRIDGE_STATUS = "/dar/bridge_status"
+STATUS_LABELS = [("field:" + ",".join(BRIDGE_STATUS_FIELDS), len(BRIDGE_STATUS_FIELDS))]
+_RO = {"read_only": True}
+_4 = {"length": 4}
+
+SPECS: tuple[ParamSpec, ...] = (
+    ParamSpec("port", "/dev/ttyUSB0", "serial device, pty path or pyserial URL of the myRIO link", **_RO),
+    ParamSpec("baud", P.RECOMMENDED_BAUD, "UART baud rate (ignored by ptys)", range=(1200, 12_000_000), **_RO),
+    ParamSpec("exclusive", True, "lock the port against a second opener (TIOCEXCL)", **_RO),
+    ParamSpec("state_rate_hz", P.DEFAULT_STATE_RATE_HZ, "STATE rate requested in HELLO [Hz]", range=(1, 65535), **_RO),
+    ParamSpec("watchdog_ms", P.DEFAULT_WATCHDOG_MS, "myRIO command watchdog requested in HELLO [ms]",
+              range=(1, 65535), **_RO),
+    ParamSpec("pwm_freq_hz", P.DEFAULT_PWM_FREQ_HZ, "PWM carrier requested in HELLO [Hz]", range=(1, 10_000_000), **_RO),
+    ParamSpec("stale_ms", float(P.DEFAULT_STALE_MS), "no fresh STATE this long: state stale, outputs disabled [ms]",
+              range=(1.0, 10_000.0), **_RO),
+    ParamSpec("link_timeout_ms", float(P.DEFAULT_LINK_TIMEOUT_MS), "no valid frame this long: re-handshake [ms]",
+              range=(10.0, 60_000.0), **_RO),
+    ParamSpec("handshake_timeout_ms", 2000.0, "no HELLO_ACK this long: reopen the port [ms]",
+              range=(100.0, 60_000.0), **_RO),
+    ParamSpec("command_timeout_ms", 50.0, "an effort older than this disables the outputs [ms]",
+              range=(1.0, 10_000.0), **_RO),
+    ParamSpec("reconnect_initial_s", 0.05, "first reconnect delay; doubles per failure [s]", range=(0.001, 60.0), **_RO),
+    ParamSpec("reconnect_max_s", 2.0, "longest reconnect delay [s]", range=(0.001, 600.0), **_RO),
+    ParamSpec("enabled", False, "drive the motors; a false->true edge also clears the myRIO latches"),
+    ParamSpec("estop", False, "latch the myRIO e-stop (clear: estop false, then enabled false->true)"),
+    ParamSpec("rearm_after_watchdog", True, "clear a WATCHDOG latch automatically while enabled", **_RO),
+    ParamSpec("torque_limit", [5.0] * 4, "|torque| limit per joint, convention A [N m]", range=(0.0, 100.0), **_4),
+    ParamSpec("position_cutoff_hz", 0.0, "low-pass cut-off on q, 0 = off [Hz]", range=(0.0, 1e5), **_RO),
+    ParamSpec("velocity_cutoff_hz", 50.0, "low-pass cut-off on the velocity estimate, 0 = off [Hz]",
+              range=(0.0, 1e5), **_RO),
+    ParamSpec("status_rate_hz", 10.0, "rate of /dar/bridge_status [Hz]", range=(0.1, 1000.0), **_RO),
+    ParamSpec("log_period_s", 5.0, "period of the summary log line [s]", range=(0.1, 3600.0), **_RO),
+    # calibration (bridge_core.JointCalibration)
+    ParamSpec("calibration.counts_per_rev", [4096] * 4, "encoder counts per encoder revolution (x4 decoded)",
+              range=(1, 2**31 - 1), **_4, **_RO),
+    ParamSpec("calibration.gear_ratio", [1.0] * 4, "encoder revolutions per joint revolution",
+              range=(1e-6, 1e6), **_4, **_RO),
+    ParamSpec("calibration.encoder_sign", [1.0, 1.0, -1.0, -1.0], "+1/-1: Magician angle direction per channel",
+              choices=(-1.0, 1.0), **_4, **_RO),
+    ParamSpec("calibration.zero_offset", [0.0, 0.0, 0.0, math.pi], "Magician joint angle at count 0 [rad]",
+              range=(-100.0, 100.0), **_4, **_RO),
+    ParamSpec("calibration.joint_mapping", "magician", "Magician linkage (q1 = pi/2 - J2, q1 + q2 = J3) or direct",
+              choices=MAPPINGS, **_RO),
+    ParamSpec("calibration.calibrated_on", "", "free text: when, who, how the calibration was measured", **_RO),
+    # torque -> PWM (bridge_core.TorquePwmMap)
+    ParamSpec("torque_map.torque_per_duty", [6.0] * 4, "joint torque at 100 % duty, at stall [N m]",
+              range=(1e-6, 1e4), **_4, **_RO),
+    ParamSpec("torque_map.deadband", [0.03] * 4, "duty that just starts the motor [fraction]",
+              range=(0.0, 0.5), **_4, **_RO),
+    ParamSpec("torque_map.deadband_blend", 0.005, "ramp width of the deadband step [fraction]",
+              range=(1e-6, 0.5), **_RO),
+    ParamSpec("torque_map.friction_offset", [0.0] * 4, "Coulomb friction feed-forward [N m]",
+              range=(0.0, 100.0), **_4, **_RO),
+    ParamSpec("torque_map.friction_velocity_band", 0.05, "velocity band of the friction sign [rad/s]",
+              range=(1e-6, 100.0), **_RO),
+    ParamSpec("torque_map.back_emf", [0.0] * 4, "duty per rad/s (1 / no-load speed at 100 %)",
+              range=(0.0, 100.0), **_4, **_RO),
+    ParamSpec("torque_map.pwm_sign", [1.0] * 4, "-1 where positive duty turns the counts negative",
+              choices=(-1.0, 1.0), **_4, **_RO),
+    ParamSpec("torque_map.duty_limit", [1.0] * 4, "|duty| limit per channel [fraction]", range=(0.001, 1.0), **_4),
+)
+
+
+def _check(p: Any) -> str | None:
+    if p["reconnect_max_s"] < p["reconnect_initial_s"]:
+        return f"reconnect_max_s = {p['reconnect_max_s']} is below reconnect_initial_s = {p['reconnect_initial_s']}"
+    if p["stale_ms"] >= p["link_timeout_ms"]:
+        return f"stale_ms = {p['stale_ms']} must be below link_timeout_ms = {p['link_timeout_ms']}"
+    return None
+
+
+def _actuator(p: Any) -> Actuator:
+    return actuator_from_params({k: (val.tolist() if hasattr(val, "tolist") else val) for k, val in p.items()
+                                 if k.startswith(("calibration.", "torque_map.")) or k == "torque_limit"})
+
+
+class MyrioBridgeNode(Node):
+    def __init__(self, **kwargs: Any):
+        super().__init__(NODE_NAME, **kwargs)
+        self.params = p = declare_parameters(self, SPECS, check=_check, apply=self._apply)
+        log = self.get_logger()
+        try:
+            session = HostSession(SessionConfig(
+                link=P.LinkConfig(p["calibration.counts_per_rev"][0].item(), p["pwm_freq_hz"], p["watchdog_ms"],
+                                  p["state_rate_hz"]),
+                stale_ms=p["stale_ms"], link_timeout_ms=p["link_timeout_ms"],
+                handshake_timeout_ms=p["handshake_timeout_ms"], command_timeout_ms=p["command_timeout_ms"],
+                position_cutoff_hz=p["position_cutoff_hz"], velocity_cutoff_hz=p["velocity_cutoff_hz"],
+                rearm_after_watchdog=p["rearm_after_watchdog"]),
+                _actuator(p), on_sample=self._on_sample, on_event=self._on_event)
+        except ValueError as err:
+            raise ConfigError(f"node '{NODE_NAME}': {err}") from None
+        if len(set(p["calibration.counts_per_rev"].tolist())) > 1:
+            log.warning("calibration.counts_per_rev differ per joint: the myRIO's encoder_cpr is not checked")
+        self._pub_js = self.create_publisher(JointState, TOPICS["joint_states"], STATE_QOS)
+        self._pub_status = self.create_publisher(Float64MultiArray, BRIDGE_STATUS, STATE_QOS)
+        self._rejects = RejectCounter(log, what="effort_applied")
+        self.create_subscription(Float64MultiArray, TOPICS["effort_applied"], self._on_effort, COMMAND_QOS)
+        self._link = SerialLink(p["port"], session, baudrate=p["baud"], exclusive=p["exclusive"],
+                                backoff=Backoff(p["reconnect_initial_s"], p["reconnect_max_s"]))
+        self._link.set_enabled(p["enabled"])
+        self._link.set_estop(p["estop"])
+        self._throttle: dict[str, list[float]] = {}
+        self._next_log = 0.0
+        self.create_timer(1.0 / p["status_rate_hz"], self._publish_status)
+        self._link.start()
+        log.info(f"bridge on {p['port']} (enabled={p['enabled']})")
+
+    # ---------------------------------------------------- parameters
+    def _apply(self, changed: dict[str, Any]) -> None:
+        p = {**self.params, **changed}
+        if "torque_limit" in changed or "torque_map.duty_limit" in changed:
+            act = _actuator(p)                    # validates again; DomainError refuses the set
+            with self._link.lock:
+                self._link.session.actuator = act
+        if "estop" in changed:
+            self._link.set_estop(changed["estop"])
+        if "enabled" in changed:
+            self._link.set_enabled(changed["enabled"])
+        self.get_logger().info(f"set {changed}")
+
+    # ------------------------------------------------------- traffic
+    def _on_sample(self, s: Any) -> None:   # link thread
+        age = time.monotonic_ns() - s.stamp_ns
+        stamp = max(self.get_clock().now().nanoseconds - age, 0)
+        self._pub_js.publish(joint_state_msg(JOINT_NAMES, stamp, s.position, s.velocity, s.effort))
+
+    def _on_effort(self, msg: Float64MultiArray) -> None:
+        tau = self._rejects.call(validate_float_array, msg, 4, "effort_applied")
+        if tau is not None:
+            self._link.set_torque(tau)
+
+    def _on_event(self, level: str, text: str) -> None:   # link thread; repeats at most 1/s
+        now = time.monotonic()
+        last = self._throttle.setdefault(text, [-math.inf, 0])
+        if now - last[0] < 1.0:
+            last[1] += 1
+            return
+        extra = f" (+{int(last[1])} more in the last {now - last[0]:.1f} s)" if last[1] else ""
+        last[0], last[1] = now, 0
+        log = self.get_logger()      # one call site per severity (rclpy refuses to mix them)
+        if level == "error":
+            log.error(text + extra)
+        elif level == "warn":
+            log.warning(text + extra)
+        else:
+            log.info(text + extra)
+
+    def _publish_status(self) -> None:
+        if not self._link.running:      # never expected: end the node rather than run blind
+            self.get_logger().error("the link thread ended; stopping the bridge")
+            request_stop(EXIT_ERROR)
+            return
+        d = self._link.diagnostics()
+        d["stamp"] = self.get_clock().now().nanoseconds * 1e-9
+        d["rejected_efforts"] = float(self._rejects.total)
+        self._pub_status.publish(float_array_msg([d[f] for f in BRIDGE_STATUS_FIELDS], STATUS_LABELS))
+        now = time.monotonic()
+        if now >= self._next_log:
+            self._next_log = now + self.params["log_period_s"]
+            self.get_logger().info(
+                f"link {LinkState(int(d['state'])).name.lower()}{' STALE' if d['stale'] else ''}: "
+                f"{d['state_rate_hz']:.0f} state/s, {d['command_rate_hz']:.0f} cmd/s, quality "
+                f"{d['link_quality']:.3f}, rtt p50 {d['rtt_us_p50']:.0f} us, crc errors {d['crc_errors']:.0f}, "
+                f"watchdog trips {d['watchdog_trips']:.0f}, reconnects {d['reconnects']:.0f}")
+
+    def on_exit(self) -> None:
+        """run_node's finally: outputs off, port closed."""
+        self._link.stop()
+
+
+def main(args: list[str] | None = None) -> int:
+    return run_node(MyrioBridgeNode, args)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,385 @@
+"""The ``recorder`` node: every topic of a run into one MCAP bag (DESIGN §7, docs/topics.md).
+
+``ros2 run dar_aifo recorder --ros-args -p output:=runs/r1 -p config_json:='{"alpha": 0.95}'``
+
+Thin (STYLE §6): raw subscriptions hand the CDR bytes of every message to
+:class:`~dar_control.recording.BagWriter` unchanged; the bag is closed in
+``on_exit``, which :func:`~dar_control.nodes.common.run_node` calls from its
+``finally`` after SIGINT or SIGTERM, and prints how many messages each topic got.
+
+Times.  ``log_time`` is the node clock's ``now()`` when the callback runs:
+sim time (the last /clock) with ``use_sim_time:=true`` (lockstep), system
+time otherwise -- what ``ros2 bag record`` writes.  ``publish_time`` is the
+same value: rclpy 7.1.6's EventsExecutor raises ``SystemError`` for
+callbacks that take a MessageInfo, so the sender's timestamp is not
+available.  Alignment in the analysis uses the header stamps and ``stamp``
+rows anyway (:mod:`dar_control.recording.run_io`).
+
+QoS.  Every topic, /clock included, is subscribed RELIABLE, keep-last 10,
+volatile (``STATE_QOS``): it matches the nodes' reliable publishers
+(``CLOCK_PUB_QOS`` for /clock), so nothing is dropped on the wire, and depth
+10 gives 10 ms of slack per topic at 1 kHz (test_recorder_node's burst test:
+no loss at 7 x 1 kHz).  A BEST_EFFORT publisher is not recorded (it cannot
+match a reliable reader).  A topic enters the bag with its first message,
+with the offered QoS of the publishers seen then (as rosbag2 does); topics
+that got no message are added, empty, when the bag closes.
+
+Loss bounds.  SIGINT/SIGTERM: nothing received is lost (messages still
+queued in DDS at the signal are not taken).  SIGKILL: the open chunk is
+lost, at most ``chunk_size_kib`` of data and at most ``flush_period_s`` of
+time; ``dar-bag-recover`` restores the rest.  At the full rate of all seven
+topics (~1.1 MB/s) the default 64 KiB chunk is ~57 ms, ~400 messages: >= 99 %
+of a run longer than ~6 s survives a SIGKILL (16 KiB: ~100 messages).
+
+Parameters (read-only; a bad start-up value exits 2 with one line naming it):
+``output`` (required), ``overwrite``, ``config_json``, ``topics``,
+``flush_period_s``, ``report_period_s``, ``chunk_size_kib``; and the standard
+``use_sim_time``.  Timers run on the steady clock, so flushing and reports
+continue while sim time stands still.
+"""
+from __future__ import annotations
+
+import functools
+import json
+import os
+import re
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from rclpy.clock import Clock, ClockType
+from rclpy.event_handler import SubscriptionEventCallbacks
+from rclpy.node import Node
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rosgraph_msgs.msg import Clock as ClockMsg
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from dar_control.errors import BagError, ConfigError
+from dar_control.nodes.common import CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS, run_node
+from dar_control.nodes.params import ParamSpec, declare_parameters
+from dar_control.recording import BagWriter, layout, msgdefs
+
+MSG_CLASSES = {layout.JOINT_STATE_TYPE: JointState, layout.FLOAT_ARRAY_TYPE: Float64MultiArray,
+               layout.CLOCK_TYPE: ClockMsg}
+#: QoS the nodes publish with (nodes/common.py; the bench publisher uses them)
+PUB_QOS = {layout.REFERENCE: STATE_QOS, layout.JOINT_STATES: STATE_QOS, layout.EFFORT_COMMAND: COMMAND_QOS,
+           layout.EFFORT_APPLIED: COMMAND_QOS, layout.CONTROLLER_STATE: STATE_QOS, layout.FAULT: STATE_QOS,
+           layout.CLOCK: CLOCK_PUB_QOS}
+
+PARAMS = [
+    ParamSpec("output", "", "bag directory to create (required); refused if it exists unless overwrite",
+              read_only=True),
+    ParamSpec("overwrite", False, "replace an existing bag directory at output", read_only=True),
+    ParamSpec("config_json", "", "the run configuration, a JSON object stored in the bag ('' = {}); "
+              "pass it YAML-quoted: config_json:='{...}'", read_only=True),
+    ParamSpec("topics", list(layout.TOPIC_TYPES), "topics to record (any of the layout's topics)",
+              type="string_array", read_only=True),
+    ParamSpec("flush_period_s", 1.0, "write the open chunk this often [s] (0 = only when it is full); "
+              "bounds in time what a SIGKILL loses", range=(0.0, 3600.0), read_only=True),
+    ParamSpec("report_period_s", 1.0, "log the message counts this often when they changed [s] (0 = never)",
+              range=(0.0, 3600.0), read_only=True),
+    ParamSpec("queue_depth", 1000, "keep-last depth of every subscription (reliable, volatile); the slack "
+              "before a busy recorder drops messages, 1000 = 1 s per topic at 1 kHz",
+              range=(1, 100_000), read_only=True),
+    ParamSpec("chunk_size_kib", 64, "MCAP chunk size [KiB]; bounds in size what a SIGKILL loses",
+              range=(1, 65536), read_only=True),
+]
+
+
+def _check(p: Mapping[str, Any]) -> str | None:
+    if not p["output"].strip():
+        return "parameter 'output' is required (the bag directory to create), e.g. -p output:=runs/r1"
+    topics = list(p["topics"])
+    unknown = [t for t in topics if t not in layout.TOPIC_TYPES]
+    if unknown or not topics or len(set(topics)) != len(topics):
+        return (f"parameter 'topics' = {topics} must be distinct topics of {sorted(layout.TOPIC_TYPES)}"
+                + (f"; unknown {unknown}" if unknown else ""))
+    try:
+        config = json.loads(p["config_json"]) if p["config_json"].strip() else {}
+    except json.JSONDecodeError as err:
+        return f"parameter 'config_json' is not JSON ({err}); pass it YAML-quoted: config_json:='{{...}}'"
+    if not isinstance(config, dict):
+        return f"parameter 'config_json' must be a JSON object, got a {type(config).__name__}"
+    return None
+
+
+class RecorderNode(Node):
+    """Raw subscriptions -> BagWriter; see the module docstring."""
+
+    def __init__(self) -> None:
+        super().__init__("recorder")
+        self.params = p = declare_parameters(self, PARAMS, check=_check)
+        config = json.loads(p["config_json"]) if p["config_json"].strip() else {}
+        for topic in p["topics"]:   # load the typestore now: the first message of a topic must not stall
+            msgdefs.msgdef(layout.TOPIC_TYPES[topic])
+        self.output = Path(p["output"])
+        try:
+            self.bag = BagWriter(self.output, config=config, overwrite=p["overwrite"],
+                                 chunk_size=p["chunk_size_kib"] * 1024)
+        except BagError as err:
+            hint = "; set overwrite:=true to replace it" if "exists already" in str(err) else ""
+            raise ConfigError(f"parameter 'output' = '{self.output}': {err}{hint}") from None
+        try:
+            self.topics = tuple(p["topics"])
+            self.counts = dict.fromkeys(self.topics, 0)
+            self._added: set[str] = set()
+            clock = self.get_clock()
+            # ROS time without sim time is the system time: time.time_ns() is 3x cheaper than Clock.now()
+            self._now = (lambda: clock.now().nanoseconds) if self.get_parameter("use_sim_time").value \
+                else time.time_ns
+            self.qos = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=p["queue_depth"],
+                                  reliability=ReliabilityPolicy.RELIABLE, durability=DurabilityPolicy.VOLATILE)
+            for topic in self.topics:
+                events = SubscriptionEventCallbacks(matched=functools.partial(self._on_matched, topic))
+                self.create_subscription(MSG_CLASSES[layout.TOPIC_TYPES[topic]], topic,
+                                         self._callback(topic), self.qos, raw=True,
+                                         event_callbacks=events)
+            steady = Clock(clock_type=ClockType.STEADY_TIME)
+            if p["flush_period_s"] > 0:
+                self.create_timer(p["flush_period_s"], self.bag.flush, clock=steady)
+            self._reported = -1
+            if p["report_period_s"] > 0:
+                self.create_timer(p["report_period_s"], self._report, clock=steady)
+        except BaseException:
+            self.bag.close()
+            raise
+        self.get_logger().info(f"recording {len(self.topics)} topics into {self.output}")
+
+    def _callback(self, topic: str) -> Any:
+        write, now, counts, added = self.bag.write, self._now, self.counts, self._added
+
+        def on_message(data: bytes) -> None:   # the hot path: ~7000 calls/s
+            if topic not in added:
+                self._add(topic)
+            write(topic, data, now())
+            counts[topic] += 1
+        return on_message
+
+    def _on_matched(self, topic: str, status: Any) -> None:
+        self.get_logger().info(f"matched {topic}: {status.current_count} publisher(s)")
+
+    def _add(self, topic: str) -> None:
+        offered = self.get_publishers_info_by_topic(topic)
+        self.bag.add_topic(topic, layout.TOPIC_TYPES[topic], offered or self.qos)
+        self._added.add(topic)
+
+    def summary(self) -> str:
+        return f"{sum(self.counts.values())} messages (" + ", ".join(
+            f"{t}: {n}" for t, n in self.counts.items()) + ")"
+
+    def _report(self) -> None:
+        total = sum(self.counts.values())
+        if total != self._reported:
+            self._reported = total
+            self.get_logger().info(f"received {self.summary()}")
+
+    def close(self) -> None:
+        """Finalise the bag (idempotent); every subscribed topic is in it, with or without messages."""
+        if self.bag.closed:
+            return
+        try:
+            for topic in self.topics:
+                if topic not in self._added:
+                    self._add(topic)
+        finally:
+            self.bag.close()
+        print(f"recorder: wrote {self.output}: {self.summary()}", flush=True)
+
+    def on_exit(self) -> None:
+        self.close()
+
+    def destroy_node(self) -> None:
+        self.close()
+        super().destroy_node()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    return run_node(RecorderNode, args)
+
+
+# ------------------------------------------------------------------ bench publisher
+def pump_main(argv: Sequence[str] | None = None) -> int:
+    """A publisher process: ``--count`` messages on each of ``--topics`` at ``--rate`` Hz, with
+    the QoS the nodes publish with (:data:`PUB_QOS`).
+
+    Waits until every publisher matched ``--subscribers`` subscriptions, prints
+    ``ready``, waits for ``--go-file`` to exist (the recorder's side matched
+    too: see :func:`matched_topics`), then publishes message k (stamp k ms,
+    every value k, ``stamp`` rows k ms) on every topic per tick, prints
+    ``sent <messages> <seconds>`` and waits (bounded) for the acknowledgements.
+    """
+    import argparse
+
+    import numpy as np
+    import rclpy
+    from rclpy.duration import Duration
+    from rclpy.signals import SignalHandlerOptions
+
+
+    ap = argparse.ArgumentParser(prog="recorder-pump")
+    ap.add_argument("--count", type=int, required=True)
+    ap.add_argument("--rate", type=float, default=1000.0)
+    ap.add_argument("--topics", default=",".join(layout.TOPIC_TYPES))
+    ap.add_argument("--subscribers", type=int, default=1)
+    ap.add_argument("--timeout", type=float, default=30.0)
+    ap.add_argument("--go-file", default=None)
+    a = ap.parse_args(argv)
+    topics = [t for t in a.topics.split(",") if t]
+    js = msgdefs.JointStateEncoder(layout.JOINT_NAMES)
+    encoders = {layout.CONTROLLER_STATE: msgdefs.MultiArrayEncoder((6, 4), layout.field_dims(layout.CONTROLLER_FIELDS)),
+                layout.FAULT: msgdefs.MultiArrayEncoder((3, 4), layout.field_dims(layout.FAULT_FIELDS)),
+                layout.EFFORT_COMMAND: msgdefs.MultiArrayEncoder(4, [layout.JOINT_DIM]),
+                layout.EFFORT_APPLIED: msgdefs.MultiArrayEncoder(4, [layout.JOINT_DIM])}
+
+    def payload(topic: str, k: int) -> bytes:
+        ns, x = k * 1_000_000, np.full(4, float(k))
+        if topic == layout.CLOCK:
+            return msgdefs.encode_clock(ns)
+        if layout.TOPIC_TYPES[topic] == layout.JOINT_STATE_TYPE:
+            return js.encode(ns, x, x, x)
+        enc = encoders[topic]
+        data = np.full(enc.shape, float(k))
+        if len(enc.shape) == 2:
+            data[0] = k * 1e-3          # the stamp row [s]
+        return enc.encode(data)
+
+    def wait(cond: Any, what: str) -> None:
+        deadline = time.monotonic() + a.timeout
+        while not cond():
+            if time.monotonic() > deadline:
+                raise SystemExit(f"recorder-pump: timed out after {a.timeout} s waiting for {what}")
+            time.sleep(0.005)
+
+    rclpy.init(signal_handler_options=SignalHandlerOptions.NO)
+    try:
+        node = rclpy.create_node(f"recorder_pump_{os.getpid()}")
+        pubs = [node.create_publisher(MSG_CLASSES[layout.TOPIC_TYPES[t]], t, PUB_QOS[t]) for t in topics]
+        wait(lambda: all(p.get_subscription_count() >= a.subscribers for p in pubs), "subscribers")
+        print("ready", flush=True)
+        if a.go_file:
+            wait(lambda: os.path.exists(a.go_file), a.go_file)
+        publish = [p.publish for p in pubs]
+        t0 = time.perf_counter()
+        for k in range(a.count):
+            data = [payload(t, k) for t in topics]
+            ahead = t0 + k / a.rate - time.perf_counter()
+            if ahead > 0:
+                time.sleep(ahead)
+            for pub, d in zip(publish, data):
+                pub(d)
+        print(f"sent {a.count * len(topics)} {time.perf_counter() - t0:.6f}", flush=True)
+        for p in pubs:
+            p.wait_for_all_acked(Duration(seconds=5))
+        node.destroy_node()
+    finally:
+        rclpy.try_shutdown()
+    return 0
+
+
+_PUMP = "import sys; from dar_control.nodes.recorder import pump_main; sys.exit(pump_main(sys.argv[1:]))"
+
+
+def pump_argv(count: int, rate_hz: float = 1000.0, topics: Sequence[str] | None = None, *,
+              subscribers: int = 1, go_file: str | os.PathLike[str] | None = None) -> list[str]:
+    """Command line of the bench publisher (:func:`pump_main`)."""
+    argv = [sys.executable, "-c", _PUMP, "--count", str(count), "--rate", str(rate_hz),
+            "--topics", ",".join(topics or layout.TOPIC_TYPES), "--subscribers", str(subscribers)]
+    return argv + (["--go-file", str(go_file)] if go_file else [])
+
+
+def recorder_argv(output: str | os.PathLike[str], **params: Any) -> list[str]:
+    """``python -m dar_control.nodes.recorder --ros-args -p output:=... -p k:=v ...``."""
+    argv = [sys.executable, "-m", "dar_control.nodes.recorder", "--ros-args", "-p", f"output:={output}"]
+    for k, v in params.items():
+        v = ("true" if v else "false") if isinstance(v, bool) else \
+            ("[" + ",".join(map(str, v)) + "]") if isinstance(v, (list, tuple)) else v
+        argv += ["-p", f"{k}:={v}"]
+    return argv
+
+
+def matched_topics(log_text: str) -> set[str]:
+    """Topics whose subscription the recorder reported matched to >= 1 publisher (last report counts)."""
+    last = {t: int(n) for t, n in re.findall(r"matched (\S+): (\d+) publisher", log_text)}
+    return {t for t, n in last.items() if n > 0}
+
+
+def received_count(log_text: str) -> int | None:
+    """The recorder's last reported total of received messages (None before the first report)."""
+    got = re.findall(r"received (\d+) messages", log_text)
+    return int(got[-1]) if got else None
+
+
+def record_bench_report(seconds: float = 5.0, *, rate_hz: float = 1000.0, topics: Sequence[str] | None = None,
+                        directory: str | None = None, **recorder_params: Any) -> dict[str, Any]:
+    """Publisher process (:func:`pump_main`) -> recorder process over real DDS on a leased domain.
+
+    Returns ``{'sent', 'recorded', 'lost', 'seconds', 'msgs_per_s', 'topics'}``;
+    ``msgs_per_s`` = messages in the bag / publishing time (``len(topics) *
+    rate_hz`` when nothing is lost).
+    """
+    from dar_control.nodes.common import DomainLease, ros_env_vars
+    from dar_control.recording import read_topic_arrays
+
+    topics = list(topics or layout.TOPIC_TYPES)
+    count = max(1, int(round(seconds * rate_hz)))
+    with DomainLease() as lease, tempfile.TemporaryDirectory(dir=directory) as tmp:
+        env = ros_env_vars(lease.domain_id) | {"PYTHONUNBUFFERED": "1", "ROS_LOG_DIR": tmp}
+        bag, go = Path(tmp) / "bench", Path(tmp) / "go"
+        logs = {"recorder": Path(tmp) / "recorder.log", "pump": Path(tmp) / "pump.log"}
+        argv = {"recorder": recorder_argv(bag, topics=topics, report_period_s=0.1, **recorder_params),
+                "pump": pump_argv(count, rate_hz, topics, go_file=go)}
+        procs: dict[str, subprocess.Popen] = {}
+        try:
+            for name in ("recorder", "pump"):
+                with open(logs[name], "wb") as f:
+                    procs[name] = subprocess.Popen(argv[name], env=env, stdout=f, stderr=subprocess.STDOUT,
+                                                   start_new_session=True)
+            text = lambda name: logs[name].read_text(errors="replace")  # noqa: E731
+            _poll(lambda: matched_topics(text("recorder")) >= set(topics), 30.0, "the recorder to match", procs)
+            go.touch()
+            _poll(lambda: "sent " in text("pump"), 30.0 + 3 * seconds, "the publisher to finish", procs)
+            line = next(ln for ln in text("pump").splitlines() if ln.startswith("sent "))
+            sent, elapsed = int(line.split()[1]), float(line.split()[2])
+            try:
+                _poll(lambda: received_count(text("recorder")) == sent, 5.0, "the last messages", procs)
+            except TimeoutError:
+                pass   # lost messages: count what the bag holds
+            procs["recorder"].send_signal(signal.SIGINT)
+            if procs["recorder"].wait(timeout=30.0) != 0:
+                raise RuntimeError(f"recorder exited with {procs['recorder'].returncode}:\n{text('recorder')[-2000:]}")
+        finally:
+            for p in procs.values():
+                if p.poll() is None:
+                    p.kill()
+                    p.wait()
+        arrays = read_topic_arrays(bag)
+        per_topic = {t: len(arrays[t]) if t in arrays else 0 for t in topics}
+    recorded = sum(per_topic.values())
+    return {"sent": sent, "recorded": recorded, "lost": sent - recorded, "seconds": elapsed,
+            "msgs_per_s": recorded / elapsed, "topics": per_topic}
+
+
+def _poll(cond: Any, timeout: float, what: str, procs: Mapping[str, subprocess.Popen]) -> None:
+    deadline = time.monotonic() + timeout
+    while not cond():
+        dead = {n: p.returncode for n, p in procs.items() if p.poll() is not None and p.returncode != 0}
+        if dead:
+            raise RuntimeError(f"{sorted(dead)} exited ({dead}) while waiting for {what}")
+        if time.monotonic() > deadline:
+            raise TimeoutError(f"timed out after {timeout} s waiting for {what}")
+        time.sleep(0.02)
+
+
+def record_bench(seconds: float = 5.0) -> float:
+    """Messages per second the recorder wrote while every layout topic was published at 1 kHz
+    from another process: 7000 when nothing is lost (see :func:`record_bench_report`)."""
+    return float(record_bench_report(seconds)["msgs_per_s"])
+
+
+if __name__ == "__main__":
+    sys.exit(main())

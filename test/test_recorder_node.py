@@ -42,17 +42,24 @@ def _start(ros_env, ros, output, **params):
     return ros_env.start(argv, name="recorder")
 
 
-def _wait_matched(proc, ros, topics, timeout=20.0):
+def _wait_log(proc, predicate, what, timeout=20.0):
+    """Until ``predicate(recorder output)``; fails at once if the recorder died."""
     from ros_harness import wait_until
-    wait_until(lambda: ros["recorder"].matched_topics(proc.output()) >= set(topics) or
-               (proc.alive() is False and pytest.fail(proc.output())), timeout,
-               f"the recorder to match {sorted(topics)}")
+
+    def check():
+        out = proc.output()
+        assert proc.alive() or predicate(out), f"recorder exited ({proc.returncode}):\n{out}"
+        return predicate(out)
+    wait_until(check, timeout, f"{what}; recorder output:\n{proc.output()[-1500:]}")
 
 
-def _wait_received(proc, ros, n, timeout=20.0):
-    from ros_harness import wait_until
-    wait_until(lambda: ros["recorder"].received_count(proc.output()) == n, timeout,
-               f"the recorder to report {n} messages (last: {ros['recorder'].received_count(proc.output())})")
+def _wait_matched(proc, ros, topics):
+    _wait_log(proc, lambda out: ros["recorder"].matched_topics(out) >= set(topics),
+              f"the recorder to match {sorted(topics)}")
+
+
+def _wait_received(proc, ros, n):
+    _wait_log(proc, lambda out: ros["recorder"].received_count(out) == n, f"the recorder to report {n} messages")
 
 
 def _message(ros, topic, k):
@@ -79,8 +86,7 @@ def test_probe_messages_recorded_and_bag_finalised(ros_env, ros, sig):
     n = 100
     out = ros_env.tmp_path / "bag"
     config = {"controller": "scheme2-adaptive", "alpha": 0.95, "note": "it's \"quoted\""}
-    proc = _start(ros_env, ros, out, config_json="'" + json.dumps(config).replace("'", "''") + "'",
-                  report_period_s=0.1)
+    proc = _start(ros_env, ros, out, config=config, report_period_s=0.1)
     probe = ros_env.probe()
     pubs = {t: probe.publisher(t, type(_message(ros, t, 0)), ros["recorder"].PUB_QOS[t]) for t in PROBED}
     _wait_matched(proc, ros, PROBED)
@@ -211,7 +217,7 @@ def test_bad_parameters_exit_2_naming_the_parameter(ros_env, ros):
     cases = {
         "output": ([exists], {}, "parameter 'output'", "exists already"),
         "missing output": ([""], {}, "parameter 'output' is required", ""),
-        "config_json": ([ros_env.tmp_path / "c"], {"config_json": "'not json'"}, "parameter 'config_json'", ""),
+        "config_json": ([ros_env.tmp_path / "c"], {"config_json": "not json"}, "parameter 'config_json'", ""),
         "topics": ([ros_env.tmp_path / "t"], {"topics": ["/dar/nope"]}, "parameter 'topics'", "/dar/nope"),
         "range": ([ros_env.tmp_path / "r"], {"chunk_size_kib": 0}, "parameter 'chunk_size_kib'", "range"),
     }

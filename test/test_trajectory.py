@@ -14,8 +14,8 @@ RAW = load_yaml()["trajectory"]
 PATH = PathParams.paper()
 TRAJ = PaperTrajectory(ROBOT, PATH)
 KIN = DualArmKinematics(ROBOT)
-BOUNDS = [0.0, 2.0, 3.0, 5.0, 8.0]
-DENSE = np.linspace(-0.5, 8.5, 18001)
+BOUNDS = [0.0, 2.0, 3.0, 5.0, 10.0]
+DENSE = np.linspace(-0.5, 10.5, 22001)
 RNG = np.random.default_rng(3)
 
 
@@ -28,7 +28,7 @@ def within(t, name):
 
 def test_paper_path_params():
     assert PATH.arc_angle_deg == 45.0
-    assert (PATH.t_phase1, PATH.t_grasp, PATH.t_phase2, PATH.t_hold) == (2.0, 1.0, 2.0, 3.0)
+    assert (PATH.t_phase1, PATH.t_grasp, PATH.t_phase2, PATH.t_hold) == (2.0, 1.0, 2.0, 5.0)
     assert PATH.object_width == pytest.approx(0.010, abs=1e-15)
     np.testing.assert_array_equal(PATH.gripper_pick, [[-0.060, 0.150], [-0.050, 0.150]])
     no_angle = {k: val for k, val in RAW.items() if k != "arc_angle_deg"}
@@ -80,12 +80,12 @@ def test_inconsistent_robot_and_path_are_refused():
 # --- segments -------------------------------------------------------------------------------------
 
 def test_phases_duration_grasp_time():
-    assert TRAJ.phases == (("phase1", 0.0, 2.0), ("grasp", 2.0, 3.0), ("phase2", 3.0, 5.0), ("hold", 5.0, 8.0))
-    assert TRAJ.duration == 8.0 and TRAJ.grasp_time == 2.0
+    assert TRAJ.phases == (("phase1", 0.0, 2.0), ("grasp", 2.0, 3.0), ("phase2", 3.0, 5.0), ("hold", 5.0, 10.0))
+    assert TRAJ.duration == 10.0 and TRAJ.grasp_time == 2.0
 
 
 @pytest.mark.parametrize("t, name", [(-1.0, "phase1"), (0.0, "phase1"), (1.999, "phase1"), (2.0, "grasp"),
-                                     (3.0, "phase2"), (4.99, "phase2"), (5.0, "hold"), (8.0, "hold"),
+                                     (3.0, "phase2"), (4.99, "phase2"), (5.0, "hold"), (10.0, "hold"),
                                      (100.0, "hold")])
 def test_phase_at(t, name):
     assert TRAJ.phase_at(t) == name
@@ -142,7 +142,7 @@ def test_derivatives_match_central_differences():
 
 
 def test_sample_many_equals_sample():
-    times = np.concatenate([[-1.0, 0.0, 8.0, 9.0], BOUNDS, RNG.uniform(-0.5, 8.5, 200)])
+    times = np.concatenate([[-1.0, 0.0, 10.0, 11.0], BOUNDS, RNG.uniform(-0.5, 10.5, 200)])
     many = TRAJ.sample_many(times)
     for n, t in enumerate(times):
         for a, b in zip(TRAJ.sample(t), many):

@@ -335,6 +335,9 @@ def object_path(runs: Runs, geometry: tuple[RobotParams, PaperTrajectory] | None
     ax, zoom, ax_d = fig.add_subplot(gs[:, 0]), fig.add_subplot(gs[0, 1]), fig.add_subplot(gs[1, 1])
     seg2 = run0.segment("phase2")
     t_carry = seg2.t_start if seg2 is not None else float(run0.t[0])
+    carried = t_carry < float(run0.t[-1]) - 1e-9 and np.count_nonzero(run0.t >= t_carry - 1e-9) >= 2
+    if not carried:     # the data end before phase 2 (a short or truncated run): grippers only
+        t_carry = float(run0.t[0])
     mm = 1e3
     for a_ in (ax, zoom):
         if traj is not None:
@@ -384,9 +387,11 @@ def object_path(runs: Runs, geometry: tuple[RobotParams, PaperTrajectory] | None
     pad = 0.12 * float(np.max(hi - lo)) + 2.0
     zoom.set_xlim(lo[0] - pad, hi[0] + pad)
     zoom.set_ylim(lo[1] - pad, hi[1] + pad)
-    zoom.set_title("zoom: phase 2, the carried object", fontsize=9)
+    zoom.set_title("zoom: phase 2, the carried object" if carried else
+                   "the data end before phase 2: gripper midpoint", fontsize=9)
     ax.set_title("workspace: grippers (thin), object centre (thick)", fontsize=9)
-    _decorate([ax_d], [(lab, r.window(t_carry, float(r.t[-1]))) for lab, r in runs], label_top=False)
+    _decorate([ax_d], [(lab, r.window(t_carry, float(r.t[-1])) if carried else r) for lab, r in runs],
+              label_top=False)
     ax_d.set_xlabel("time t (s)")
     ax_d.set_ylabel("$|r - r_d|$ (µm)")
     ax_d.set_title("object position error (midpoint of FK(q) vs of FK($q_d$))", fontsize=9)

@@ -335,6 +335,7 @@ BRIDGE_STATUS_FIELDS: tuple[str, ...] = (
     "state_rate_hz",      # STATE frames received per second (window)
     "command_rate_hz",    # COMMAND frames sent per second (window)
     "rtt_us_p50",         # COMMAND -> STATE acknowledging it (last_cmd_seq) [µs] (window)
+    "rtt_us_p99",
     "rtt_us_max",
     "crc_errors",         # host receiver, cumulative since start
     "resyncs",

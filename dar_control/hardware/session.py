@@ -470,6 +470,7 @@ class HostSession:
             "enabled": float(self.enabled), "estop": float(self.estop), "device_status": float(self.device_status),
             "link_quality": quality, "state_rate_hz": w["states"] / span, "command_rate_hz": w["commands"] / span,
             "rtt_us_p50": float(np.median(rtt)) if rtt is not None else math.nan,
+            "rtt_us_p99": float(np.percentile(rtt, 99)) if rtt is not None else math.nan,
             "rtt_us_max": float(rtt.max()) if rtt is not None else math.nan,
             "crc_errors": float(s.crc_errors), "resyncs": float(s.resyncs), "bytes_discarded": float(s.bytes_discarded),
             "seq_lost": float(self._lost_total + self.rx_seq.lost),

@@ -292,13 +292,28 @@ def pump_argv(count: int, rate_hz: float = 1000.0, topics: Sequence[str] | None 
     return argv + (["--go-file", str(go_file)] if go_file else [])
 
 
-def recorder_argv(output: str | os.PathLike[str], **params: Any) -> list[str]:
-    """``python -m dar_control.nodes.recorder --ros-args -p output:=... -p k:=v ...``."""
-    argv = [sys.executable, "-m", "dar_control.nodes.recorder", "--ros-args", "-p", f"output:={output}"]
+def ros_param(name: str, value: Any) -> str:
+    """``name:=value`` for ``--ros-args -p``: the value is YAML there, so strings are single-quoted
+    (JSON text such as ``config_json`` included) and bools/lists spelled out."""
+    if isinstance(value, bool):
+        text = "true" if value else "false"
+    elif isinstance(value, (list, tuple)):
+        text = "[" + ",".join(ros_param("", v)[2:] for v in value) + "]"
+    elif isinstance(value, (str, os.PathLike)):
+        text = "'" + str(value).replace("'", "''") + "'"
+    else:
+        text = str(value)
+    return f"{name}:={text}"
+
+
+def recorder_argv(output: str | os.PathLike[str], *, config: Mapping[str, Any] | None = None,
+                  **params: Any) -> list[str]:
+    """``python -m dar_control.nodes.recorder --ros-args -p output:=... [-p config_json:=...] -p k:=v ...``."""
+    argv = [sys.executable, "-m", "dar_control.nodes.recorder", "--ros-args", "-p", ros_param("output", output)]
+    if config is not None:
+        argv += ["-p", ros_param("config_json", json.dumps(config))]
     for k, v in params.items():
-        v = ("true" if v else "false") if isinstance(v, bool) else \
-            ("[" + ",".join(map(str, v)) + "]") if isinstance(v, (list, tuple)) else v
-        argv += ["-p", f"{k}:={v}"]
+        argv += ["-p", ros_param(k, v)]
     return argv
 
 

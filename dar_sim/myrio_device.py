@@ -19,6 +19,11 @@ from typing import Any, Callable
 from dar_control.hardware import protocol as P
 
 F = P.StatusFlags
+# plain ints (IntFlag arithmetic is slow in a 1 kHz loop)
+_EN, _WD, _ES, _CF, _OV, _DF, _RX = (int(f) for f in (F.ENABLED, F.WATCHDOG, F.ESTOP, F.CONFIGURED, F.LOOP_OVERRUN,
+                                                      F.DRIVER_FAULT, F.RX_ERROR))
+_F_ENABLE, _F_ESTOP, _F_CLEAR = (int(f) for f in (P.CommandFlags.ENABLE, P.CommandFlags.ESTOP,
+                                                  P.CommandFlags.CLEAR_FAULTS))
 _IDLE_FLUSH_S = 0.002
 _NACK_GAP_S = 0.1
 
@@ -89,17 +94,12 @@ class DeviceSession:
 
     @property
     def status(self) -> int:
-        s = 0
-        s |= F.ENABLED if self.outputs_live else 0
-        s |= F.WATCHDOG if self.watchdog_latched else 0
-        s |= F.ESTOP if self.estop_latched else 0
-        s |= F.CONFIGURED if self.configured else 0
-        s |= F.LOOP_OVERRUN if self._overrun else 0
-        s |= F.DRIVER_FAULT if self.driver_faulted else 0
+        s = ((_EN if self.outputs_live else 0) | (_WD if self.watchdog_latched else 0)
+             | (_ES if self.estop_latched else 0) | (_CF if self.configured else 0)
+             | (_OV if self._overrun else 0) | (_DF if self.driver_faulted else 0))
         st = self.decoder.stats
         errors = st.crc_errors + st.oversize + st.bad_length + st.payload_errors + st.truncated
-        s |= F.RX_ERROR if errors != self._rx_err_mark else 0
-        return int(s)
+        return s | (_RX if errors != self._rx_err_mark else 0)
 
     # ------------------------------------------------------------- input
     def receive(self, data: bytes, now: float, drop: Callable[[], bool] | None = None) -> None:
@@ -160,13 +160,13 @@ class DeviceSession:
         self.last_cmd_time = now
         self.last_cmd_seq = seq
         fl = c.flags
-        if fl & P.CommandFlags.ESTOP:
+        if fl & _F_ESTOP:
             self.estop_latched = True
             self._zero()
             return
-        if fl & P.CommandFlags.CLEAR_FAULTS and not fl & P.CommandFlags.ENABLE:
+        if fl & _F_CLEAR and not fl & _F_ENABLE:
             self.watchdog_latched = self.estop_latched = False
-        if fl & P.CommandFlags.ENABLE:
+        if fl & _F_ENABLE:
             if self.watchdog_latched or self.estop_latched or self.driver_faulted:
                 self._zero()
                 self._nack(P.NackCode.LATCHED, P.MsgType.COMMAND, seq, self.status, now)
@@ -175,7 +175,7 @@ class DeviceSession:
                 self.duties = tuple(c.values)
         else:
             self._zero()
-            if fl & P.CommandFlags.CLEAR_FAULTS:
+            if fl & _F_CLEAR:
                 self.driver_faulted = False
 
     # -------------------------------------------------------------- loop

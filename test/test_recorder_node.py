@@ -3,7 +3,6 @@ ends up, complete and unchanged, in a bag that rosbags and mcap read; SIGINT/SIG
 finalise it, SIGKILL leaves a bag that recover_bag restores; bad parameters exit 2."""
 from __future__ import annotations
 
-import json
 import signal
 import warnings
 
@@ -25,7 +24,6 @@ ALL = tuple(layout.TOPIC_TYPES)
 
 @pytest.fixture(scope="module")
 def ros():
-    from rclpy.node import Node  # noqa: F401  (skips cleanly through the `ros` marker otherwise)
     from rosgraph_msgs.msg import Clock
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -190,6 +188,7 @@ def test_sigkill_mid_recording_recovers_99_percent(ros_env, ros):
     (~100 of these messages), so >= 99 % of the 14000 received survive."""
     count = 2000
     out, rec, pump = _pump(ros_env, ros, count, chunk_size_kib=16, flush_period_s=0.0)
+    assert pump.wait(30.0) == 0, pump.output()
     received = count * len(ALL)
     assert rec.stop(first=signal.SIGKILL) == -signal.SIGKILL
     assert not (out / "metadata.yaml").exists()
@@ -198,6 +197,7 @@ def test_sigkill_mid_recording_recovers_99_percent(ros_env, ros):
     report = recover_bag(out, ros_env.tmp_path / "recovered")
     assert not report.was_complete and report.corrupt_chunks == 0
     assert 0.99 * received <= report.messages <= received, (report.messages, received)
+    print(f"SIGKILL after {received} received: {report.messages} recovered ({received - report.messages} lost)")
     assert report.messages == sum(len(a) for a in partial.values())
     with warnings.catch_warnings():
         warnings.simplefilter("error")

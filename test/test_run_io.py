@@ -65,7 +65,7 @@ def test_third_party_readers_see_the_layout(offline, bag):
             if conn.topic not in seen:
                 seen[conn.topic] = (stamp, reader.deserialize(raw, conn.msgtype))
     k0 = seen[layout.JOINT_STATES][1]
-    assert list(k0.name) == list(layout.JOINT_NAMES) and list(seen[layout.REFERENCE][1].name) == list(layout.JOINT_NAMES)
+    assert list(k0.name) == list(seen[layout.REFERENCE][1].name) == list(layout.JOINT_NAMES)
     np.testing.assert_array_equal(k0.position, offline.q[0])
     np.testing.assert_array_equal(k0.effort, offline.torque_applied[0])   # effort = applied torque
     np.testing.assert_array_equal(seen[layout.REFERENCE][1].effort, offline.qddot_ref[0])   # q̈_d
@@ -184,14 +184,16 @@ def test_live_like_bag_aligns_by_stamp_and_log_time(tmp_path):
     cmd = msgdefs.MultiArrayEncoder(4, [layout.JOINT_DIM])
     cs = msgdefs.MultiArrayEncoder((6, 4), layout.field_dims(layout.CONTROLLER_FIELDS))
     msgs = []
+    z = np.zeros(4)
     for k in range(n):
         recv = int(stamp[k] + rng.integers(50_000, 150_000))            # receive jitter 50-150 µs
-        msgs.append((recv, layout.JOINT_STATES, js.encode(int(stamp[k]), run.q[k], np.zeros(4), np.zeros(4))))
+        msgs.append((recv, layout.JOINT_STATES, js.encode(int(stamp[k]), run.q[k], z, z)))
         if k == 10:
-            msgs.append((recv + 1, layout.JOINT_STATES, js.encode(int(stamp[k]), run.q[k], np.zeros(4), np.zeros(4))))
-        msgs.append((recv - 30_000, layout.REFERENCE, js.encode(int(stamp[k]), run.q_ref[k], np.zeros(4), np.zeros(4))))
+            msgs.append((recv + 1, layout.JOINT_STATES, js.encode(int(stamp[k]), run.q[k], z, z)))
+        msgs.append((recv - 30_000, layout.REFERENCE, js.encode(int(stamp[k]), run.q_ref[k], z, z)))
         if k != 50:
-            msgs.append((recv + int(rng.integers(100_000, 300_000)), layout.EFFORT_COMMAND, cmd.encode(run.torque_cmd[k])))
+            late = recv + int(rng.integers(100_000, 300_000))
+            msgs.append((late, layout.EFFORT_COMMAND, cmd.encode(run.torque_cmd[k])))
         state = np.zeros((6, 4))
         state[0], state[5] = stamp[k] / 1e9, run.torque_cmd[k]
         state[2] = k
@@ -204,7 +206,7 @@ def test_live_like_bag_aligns_by_stamp_and_log_time(tmp_path):
             bag.write(topic, data, recv)
     back = load_run(tmp_path / "live")
     assert back.n_samples == n
-    np.testing.assert_allclose(back.t, stamp / 1e9, rtol=0, atol=1e-15 * stamp.max() / 1e9 * 4)
+    np.testing.assert_array_equal(back.t, stamp / 1e9)                 # the stamp rows: the duplicate is dropped
     np.testing.assert_array_equal(back.q, run.q)
     np.testing.assert_array_equal(back.q_ref, run.q_ref)
     np.testing.assert_array_equal(back.torque_cmd, run.torque_cmd)   # sample 50: the controller's torque row

@@ -368,33 +368,45 @@ def object_path(runs: Runs, geometry: tuple[RobotParams, PaperTrajectory] | None
         for a_ in (ax, zoom):
             for g in range(2):
                 a_.plot(p[:, g, 0], p[:, g, 1], color=c, linewidth=0.8, alpha=0.7)
-            a_.plot(mid[carry, 0], mid[carry, 1], color=c, linewidth=1.8,
-                    label=f"object, {label}" if a_ is ax else None)
+            if carried:
+                a_.plot(mid[carry, 0], mid[carry, 1], color=c, linewidth=1.8,
+                        label=f"object, {label}" if a_ is ax else None)
+            elif a_ is ax:
+                a_.plot([], [], color=c, linewidth=1.8, label=f"grippers, {label}")
         rmid = gripper_positions(robot, run.q_ref).mean(axis=1) * mm
         ax_d.plot(run.t[carry], np.hypot(*(mid[carry] - rmid[carry]).T) * 1e3, color=c, linewidth=1.1)
-    start, pick, end = ref[0], ref_mid[np.argmax(carry0)], ref_mid[-1]
+    if traj is not None:
+        pick = traj.path.gripper_pick.mean(axis=0) * mm
+        end = traj.object_position(traj.phases[2][2]) * mm
+    else:
+        pick, end = (ref_mid[np.argmax(carry0)], ref_mid[-1]) if carried else (None, None)
     for a_ in (ax, zoom):
         lab = a_ is ax
-        a_.plot(*start.T, "s", color="0.2", markersize=4, label="start" if lab else None)
-        a_.plot(*pick, "o", color="0.2", markersize=5, label="pick" if lab else None)
-        a_.plot(*end, "*", color="0.2", markersize=10, label="destination" if lab else None)
+        a_.plot(*ref[0].T, "s", color="0.2", markersize=4, label="start" if lab else None)
+        if pick is not None:
+            a_.plot(*pick, "o", color="0.2", markersize=5, label="pick" if lab else None)
+            a_.plot(*end, "*", color="0.2", markersize=10, label="destination" if lab else None)
         a_.set_xlabel("x (mm)")
         a_.set_ylabel("y (mm)")
         a_.set_aspect("equal", adjustable="datalim" if lab else "box")
         a_.grid(True, linewidth=0.4, alpha=0.5)
-    pm = ref_mid[carry0]
+    box = [ref_mid[carry0]] if carried else []
+    if traj is not None:
+        box.append(traj.object_positions(np.linspace(traj.phases[2][1], traj.phases[2][2], 50)) * mm)
+    pm = np.concatenate(box) if box else ref.reshape(-1, 2)
     lo, hi = pm.min(axis=0), pm.max(axis=0)
     pad = 0.12 * float(np.max(hi - lo)) + 2.0
     zoom.set_xlim(lo[0] - pad, hi[0] + pad)
     zoom.set_ylim(lo[1] - pad, hi[1] + pad)
     zoom.set_title("zoom: phase 2, the carried object" if carried else
-                   "the data end before phase 2: gripper midpoint", fontsize=9)
+                   "zoom: planned arc (the data end before phase 2)", fontsize=9)
     ax.set_title("workspace: grippers (thin), object centre (thick)", fontsize=9)
     _decorate([ax_d], [(lab, r.window(t_carry, float(r.t[-1])) if carried else r) for lab, r in runs],
               label_top=False)
     ax_d.set_xlabel("time t (s)")
     ax_d.set_ylabel("$|r - r_d|$ (µm)")
-    ax_d.set_title("object position error (midpoint of FK(q) vs of FK($q_d$))", fontsize=9)
+    ax_d.set_title(("object" if carried else "gripper midpoint") +
+                   " position error (midpoint of FK(q) vs of FK($q_d$))", fontsize=9)
     fig.suptitle("Object path from forward kinematics of q, with the obstacle", fontsize=11)
     handles, labels = ax.get_legend_handles_labels()
     fig.tight_layout(rect=(0, 0.1, 1, 1))

@@ -63,10 +63,6 @@ def _freeze(obj: object, name: str, value: Any) -> None:
     object.__setattr__(obj, name, value)
 
 
-def _sat(x: np.ndarray) -> np.ndarray:
-    return np.clip(x, -1.0, 1.0)
-
-
 # ------------------------------------------------------------ calibration
 @dataclass(frozen=True)
 class JointCalibration:
@@ -160,22 +156,24 @@ class TorquePwmMap:
         as int64, saturated flags). Raises DomainError on non-finite input."""
         tau = v.finite_array("tau_ch", tau_ch, (N,))
         w = np.zeros(N) if rate_ch is None else v.finite_array("rate_ch", rate_ch, (N,))
-        tau_m = tau + self.friction_offset * _sat(w / self.friction_velocity_band)
+        return self._duty(tau, w)
+
+    def _duty(self, tau: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tau_m = tau + self.friction_offset * np.clip(w / self.friction_velocity_band, -1.0, 1.0)
         x = tau_m / self.torque_per_duty + self.back_emf * w
-        d = x + self.deadband * _sat(x / self.deadband_blend)
+        d = x + self.deadband * np.clip(x / self.deadband_blend, -1.0, 1.0)
         sat = np.abs(d) > self.duty_limit
-        d = np.clip(d, -self.duty_limit, self.duty_limit)
-        return np.rint(DUTY_SCALE * self.pwm_sign * d).astype(np.int64), sat
+        d = np.minimum(np.maximum(d, -self.duty_limit), self.duty_limit)
+        return np.rint((DUTY_SCALE * self.pwm_sign) * d).astype(np.int64), sat
 
     def torque(self, duty: Any, rate_ch: Any = None) -> np.ndarray:
         """Inverse of :meth:`duty` (without the clipping): duties [1/100 %] -> τ_φ [N m]."""
-        d = self.pwm_sign * np.asarray(duty, dtype=np.float64) / DUTY_SCALE
+        d = self.pwm_sign * np.asarray(duty, dtype=np.float64) * (1.0 / DUTY_SCALE)
         w = np.zeros(N) if rate_ch is None else np.asarray(rate_ch, dtype=np.float64)
-        knee = self.deadband_blend + self.deadband
-        inner = np.abs(d) <= knee
-        x = np.where(inner, d / (1.0 + self.deadband / self.deadband_blend), d - np.sign(d) * self.deadband)
+        inner = np.abs(d) <= self.deadband_blend + self.deadband
+        x = np.where(inner, d / (1.0 + self.deadband / self.deadband_blend), d - np.copysign(self.deadband, d))
         tau_m = self.torque_per_duty * (x - self.back_emf * w)
-        return tau_m - self.friction_offset * _sat(w / self.friction_velocity_band)
+        return tau_m - self.friction_offset * np.clip(w / self.friction_velocity_band, -1.0, 1.0)
 
 
 @dataclass(frozen=True)
@@ -199,12 +197,16 @@ class Actuator:
     def command(self, tau_q: Any, qdot: Any = None) -> Actuation:
         """Torque command (4,) [N m] and joint rates -> duties. DomainError on NaN/shape."""
         tau = v.finite_array("tau_q", tau_q, (N,))
-        lim = np.clip(tau, -self.torque_limit, self.torque_limit)
-        rate = None if qdot is None else self.calibration.channel_rate(v.finite_array("qdot", qdot, (N,)))
-        duty, sat = self.torque_map.duty(self.calibration.channel_torque(lim), rate)
-        applied = self.calibration.joint_torque(self.torque_map.torque(duty, rate))
-        return Actuation(tuple(int(x) for x in duty), applied,  # type: ignore[arg-type]
-                         bool(np.any(sat) or np.any(lim != tau)))
+        lim = np.minimum(np.maximum(tau, -self.torque_limit), self.torque_limit)
+        cal, tmap = self.calibration, self.torque_map
+        if qdot is None:
+            rate = np.zeros(N)
+        else:
+            rate = cal.T_inv @ v.finite_array("qdot", qdot, (N,))
+        duty, sat = tmap._duty(cal.T.T @ lim, rate)
+        applied = cal.T_inv.T @ tmap.torque(duty, rate)
+        return Actuation(tuple(duty.tolist()), applied,  # type: ignore[arg-type]
+                         bool(sat.any() or (lim != tau).any()))
 
     def applied(self, duties: Any, qdot: Any = None) -> np.ndarray:
         """Duties -> the convention-A torque they produce (the emulator's motors)."""

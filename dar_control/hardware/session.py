@@ -36,6 +36,11 @@ from . import protocol as P
 from .bridge_core import N, Actuator, ClockSync, LinkState
 
 _MS = 1_000_000  # ns per ms
+# plain ints: IntFlag arithmetic costs microseconds per operation in the 1 kHz path
+_ENABLED = int(P.StatusFlags.ENABLED)
+_WATCHDOG = int(P.StatusFlags.WATCHDOG)
+_LATCHES = int(P.StatusFlags.WATCHDOG | P.StatusFlags.ESTOP)
+_CLEAR = int(P.CommandFlags.CLEAR_FAULTS)
 
 
 @dataclass(frozen=True)
@@ -327,12 +332,11 @@ class HostSession:
 
     def _on_state(self, st: P.State, now: int) -> None:
         prev = self.device_status
-        self.device_status = st.status
-        wd = P.StatusFlags.WATCHDOG
-        if st.status & wd and not prev & wd:
+        self.device_status = status = st.status
+        if status & _WATCHDOG and not prev & _WATCHDOG:
             self.counts["watchdog_trips"] += 1
             self.on_event("warn", "myRIO watchdog latched (no command for watchdog_ms)")
-        if not st.status & (wd | P.StatusFlags.ESTOP):
+        if not status & _LATCHES:
             self._clear_pending = False
             self._clear_seq = None
         if st.last_cmd_seq != self._last_cmd_seq:
@@ -358,7 +362,7 @@ class HostSession:
         if self.stale:
             self.stale = False
             self.on_event("info", "joint state fresh")
-        effort = self._applied if st.status & P.StatusFlags.ENABLED else np.zeros(N)
+        effort = self._applied if status & _ENABLED else np.zeros(N)
         self.on_sample(JointSample(self._clock.update(t_us, now), now, t_us, st.encoders, q, qd,
                                    effort.copy(), st.status))
         self._update_state(now)
@@ -405,7 +409,7 @@ class HostSession:
         self._last_hb = now
 
     def _latched(self) -> int:
-        return self.device_status & (P.StatusFlags.WATCHDOG | P.StatusFlags.ESTOP)
+        return self.device_status & _LATCHES
 
     def _drive_wanted(self, now: int) -> bool:
         return (self.configured and not self.stale and self.enabled and not self.estop
@@ -419,7 +423,7 @@ class HostSession:
         if self.estop:
             cmd = P.Command.estop()
         elif latched and self.enabled and not self.stale:
-            may_clear = self._clear_pending or (latched == P.StatusFlags.WATCHDOG and self.config.rearm_after_watchdog)
+            may_clear = self._clear_pending or (latched == _WATCHDOG and self.config.rearm_after_watchdog)
             # one CLEAR_FAULTS at a time: again only once the myRIO processed the
             # last one and still reports the latch
             resend = self._clear_seq is None or (
@@ -434,7 +438,7 @@ class HostSession:
         else:
             cmd = P.Command.disable()
         seq = self._send(cmd, now)
-        if cmd.flags & P.CommandFlags.CLEAR_FAULTS:
+        if cmd.flags & _CLEAR:
             self._clear_seq = seq
         self._applied = applied
         self._last_cmd = now
@@ -449,7 +453,7 @@ class HostSession:
         if force is not None:
             self._set_state(force)
         elif self.state != LinkState.DISCONNECTED:
-            driving = self._drive_wanted(now) and bool(self.device_status & P.StatusFlags.ENABLED)
+            driving = self._drive_wanted(now) and bool(self.device_status & _ENABLED)
             self._set_state(LinkState.ACTIVE if driving else LinkState.CONNECTED)
 
     # ---------------------------------------------------------- diagnostics

@@ -7,35 +7,46 @@ Thin (STYLE §6): raw subscriptions hand the CDR bytes of every message to
 ``on_exit``, which :func:`~dar_control.nodes.common.run_node` calls from its
 ``finally`` after SIGINT or SIGTERM, and prints how many messages each topic got.
 
-Times.  ``log_time`` is the node clock's ``now()`` when the callback runs:
-sim time (the last /clock) with ``use_sim_time:=true`` (lockstep), system
-time otherwise -- what ``ros2 bag record`` writes.  ``publish_time`` is the
-same value: rclpy 7.1.6's EventsExecutor raises ``SystemError`` for
-callbacks that take a MessageInfo, so the sender's timestamp is not
-available.  Alignment in the analysis uses the header stamps and ``stamp``
-rows anyway (:mod:`dar_control.recording.run_io`).
+Times.  ``log_time`` is the node clock's now when the callback runs: sim
+time (the last /clock) with ``use_sim_time:=true`` (lockstep), the system
+time otherwise (``time.time_ns()``, the same value at a third of the cost of
+``Clock.now()``; decided at start-up) -- what ``ros2 bag record`` writes.
+``publish_time`` is the same value: rclpy 7.1.6's EventsExecutor raises
+``SystemError`` for callbacks that take a MessageInfo, so the sender's
+timestamp is not available.  The analysis aligns by header stamps and
+``stamp`` rows anyway (:mod:`dar_control.recording.run_io`).
 
-QoS.  Every topic, /clock included, is subscribed RELIABLE, keep-last 10,
-volatile (``STATE_QOS``): it matches the nodes' reliable publishers
-(``CLOCK_PUB_QOS`` for /clock), so nothing is dropped on the wire, and depth
-10 gives 10 ms of slack per topic at 1 kHz (test_recorder_node's burst test:
-no loss at 7 x 1 kHz).  A BEST_EFFORT publisher is not recorded (it cannot
-match a reliable reader).  A topic enters the bag with its first message,
-with the offered QoS of the publishers seen then (as rosbag2 does); topics
-that got no message are added, empty, when the bag closes.
+QoS.  Every topic, /clock included, is subscribed RELIABLE, volatile,
+keep-last ``queue_depth`` (1000).  Reliable matches the nodes' publishers
+(``STATE_QOS``/``COMMAND_QOS``, ``CLOCK_PUB_QOS`` for /clock, all reliable
+keep-last <= 10: :data:`PUB_QOS`); a BEST_EFFORT publisher cannot match and
+is not recorded.  The reader's depth is the recorder's own slack: with the
+topics' depth 10 (10 ms at 1 kHz) the bench lost 14 % of 7 x 1 kHz on this
+2-core machine under load, with 1000 nothing (``record_bench_report``).
+A topic enters the bag with its first message, with the offered QoS of the
+publishers seen then (as rosbag2 does); topics without messages are added,
+empty, when the bag closes.  Each subscription logs ``matched <topic>: N
+publisher(s)`` when its match count changes (tests and the bench start
+publishing only after that: a sample sent before the reader matched the
+writer is dropped by DDS).
 
-Loss bounds.  SIGINT/SIGTERM: nothing received is lost (messages still
-queued in DDS at the signal are not taken).  SIGKILL: the open chunk is
-lost, at most ``chunk_size_kib`` of data and at most ``flush_period_s`` of
-time; ``dar-bag-recover`` restores the rest.  At the full rate of all seven
-topics (~1.1 MB/s) the default 64 KiB chunk is ~57 ms, ~400 messages: >= 99 %
-of a run longer than ~6 s survives a SIGKILL (16 KiB: ~100 messages).
+Loss bounds.  SIGINT/SIGTERM: nothing that reached a callback is lost
+(messages still queued in DDS at the signal are not taken).  SIGKILL: the
+open chunk is lost, at most ``chunk_size_kib`` of data and (with
+``flush_period_s`` > 0) at most that much time; ``dar-bag-recover`` restores
+the rest.  All seven topics at 1 kHz are ~1.1 MB/s, so the default 64 KiB
+chunk is ~57 ms, ~400 messages: >= 99 % of a recording longer than ~6 s
+survives (16 KiB: ~100 messages, test_recorder_node).
 
 Parameters (read-only; a bad start-up value exits 2 with one line naming it):
-``output`` (required), ``overwrite``, ``config_json``, ``topics``,
-``flush_period_s``, ``report_period_s``, ``chunk_size_kib``; and the standard
-``use_sim_time``.  Timers run on the steady clock, so flushing and reports
-continue while sim time stands still.
+``output`` (required), ``overwrite``, ``config_json`` (YAML-quote it on the
+command line, :func:`ros_param` does), ``topics``, ``flush_period_s``,
+``report_period_s``, ``queue_depth``, ``chunk_size_kib``, and the standard
+``use_sim_time``.  Timers run on the steady clock, so flushes and reports
+go on while sim time stands still.
+
+Bench: :func:`record_bench` / :func:`record_bench_report` (a publisher
+process, :func:`pump_main`, and the recorder process on a leased domain).
 """
 from __future__ import annotations
 

@@ -51,6 +51,7 @@ setup(
             "controller = dar_control.nodes.controller:main",
             "fault_injector = dar_sim.nodes.fault_injector:main",
             "plant = dar_sim.nodes.plant:main",
+            "recorder = dar_control.nodes.recorder:main",
         ],
     },
 )

@@ -84,16 +84,16 @@ def _exe(name: str) -> str:
 
 
 def _ros_args(params: dict) -> list[str]:
+    from dar_control.nodes.recorder import ros_param
+
     out = ["--ros-args"]
     for k, val in params.items():
-        if isinstance(val, bool):
-            val = "true" if val else "false"
-        elif isinstance(val, (list, tuple)):
-            val = "[" + ",".join(repr(float(x)) for x in val) + "]"
-        elif isinstance(val, str):
-            val = val if val else "''"
-        out += ["-p", f"{k}:={val}"]
+        out += ["-p", ros_param(k, float(val) if isinstance(val, int) and not isinstance(val, bool)
+                                and k not in _INT_PARAMS else val)]
     return out
+
+
+_INT_PARAMS = ("min_subscribers",)
 
 
 def session_env(base: dict | None = None) -> tuple[dict, object | None]:

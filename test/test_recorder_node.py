@@ -211,6 +211,15 @@ def test_sigkill_mid_recording_recovers_99_percent(ros_env, ros):
 
 
 # --------------------------------------------------------------------------- start-up errors
+def test_ros_param_quotes_for_the_yaml_command_line(ros):
+    p = ros["recorder"].ros_param
+    assert p("config_json", '{"a": "it\'s"}') == "config_json:='{\"a\": \"it\'\'s\"}'"
+    assert p("overwrite", True) == "overwrite:=true" and p("chunk_size_kib", 16) == "chunk_size_kib:=16"
+    assert p("topics", ["/clock", "/dar/fault"]) == "topics:=['/clock','/dar/fault']"
+    assert p("output", "") == "output:=''"
+
+
+
 def test_bad_parameters_exit_2_naming_the_parameter(ros_env, ros):
     exists = ros_env.tmp_path / "exists"
     exists.mkdir()

@@ -4,8 +4,11 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 import time
 import warnings
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +24,7 @@ from dar_sim.faults import Fault
 from dar_sim.offline import run_offline
 from dar_sim.scenario import RunOptions, build_scenario
 
+REPO = Path(__file__).resolve().parents[1]
 FLOAT_FIELDS = ("t", "q", "q_ref", "torque_cmd", "qdot", "qdot_ref", "qddot_ref", "torque_applied", "fault",
                 "U_hat", "s", "saturated")
 ALL_TOPICS = sorted(layout.TOPIC_TYPES)
@@ -114,6 +118,10 @@ def test_eta_fallback_and_defaults(tmp_path):
     from dar_control.recording import read_topic_arrays
     rows = read_topic_arrays(path, [layout.FAULT])[layout.FAULT]["data"]
     np.testing.assert_array_equal(rows[:, 2], (run.fault != 0).astype(float))   # no fault list: 0/1
+    path2 = write_run(run, tmp_path / "r2", config={"faults": [{"joint": 2, "onset": 0.2, "rate": None}]})
+    rows2 = read_topic_arrays(path2, [layout.FAULT])[layout.FAULT]["data"]
+    np.testing.assert_array_equal(rows2[:, 2, 1], (run.t >= 0.2).astype(float))   # eq. 16, abrupt
+    np.testing.assert_array_equal(rows2[:, 0, 0], run.t)                             # the stamp row
     back = load_run(path)
     assert back.segments == run.segments and back.fault_onsets == (0.2,)
     assert back.s is None and back.U_hat is None and back.saturated is None and back.qdot is None
@@ -212,3 +220,14 @@ def test_live_like_bag_aligns_by_stamp_and_log_time(tmp_path):
     np.testing.assert_array_equal(back.torque_cmd, run.torque_cmd)   # sample 50: the controller's torque row
     np.testing.assert_array_equal(back.s[:, 0], np.arange(n))
     assert back.torque_applied is None and back.fault is None and back.U_true is None
+
+
+def test_run_io_imports_without_rclpy(tmp_path):
+    code = ("import sys; sys.modules['rclpy'] = None\n"
+            "import numpy as np\n"
+            "from dar_control.analysis.run import RunData\n"
+            "from dar_control.recording.run_io import load_run, write_run\n"
+            "t = np.arange(3) * 1e-3; z = np.zeros((3, 4))\n"
+            f"p = write_run(RunData(t=t, q=z, q_ref=z, torque_cmd=z), {str(tmp_path / 'r')!r}, config={{}})\n"
+            "assert load_run(p).n_samples == 3\n")
+    subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO, timeout=60)

@@ -132,6 +132,25 @@ def _legend(ax: Any, **kw: Any) -> None:
         ax.legend(fontsize=7, loc=kw.pop("loc", "best"), framealpha=0.85, **kw)
 
 
+def _top_legend(fig: Figure, axes: Sequence[Any], title: str, ncol: int = 4) -> None:
+    """Suptitle, one figure-level legend (the handles of ``axes``) under it, outside
+    the plots so that no curve is hidden, and tight_layout below both."""
+    handles, labels = [], []
+    for ax in axes:
+        for h, lab in zip(*ax.get_legend_handles_labels()):
+            if lab not in labels:
+                handles.append(h)
+                labels.append(lab)
+    h = fig.get_figheight()
+    fig.text(0.5, 1.0 - 0.08 / h, title, fontsize=11, ha="center", va="top")  # not a suptitle: tight_layout
+    rows = max(1, math.ceil(len(labels) / ncol)) if handles else 0              # would reserve room for it twice
+    top = 1.0 - (0.4 + 0.17 * rows) / h
+    fig.tight_layout(rect=(0, 0, 1, top))
+    if handles:
+        fig.legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, top), ncol=ncol, fontsize=7,
+                   frameon=False)
+
+
 # ------------------------------------------------------------------ figures
 def joint_rotation(runs: Runs, joint: int | str) -> Figure:
     """q_j of every run against its reference q_d,j [deg] (Figs. 3-6), and below
@@ -164,8 +183,10 @@ def joint_rotation(runs: Runs, joint: int | str) -> Figure:
     return fig
 
 
-def _per_joint(runs: Runs, title: str, ylabel: str, series) -> Figure:
-    """One row per joint; ``series(run, j)`` -> list of (y, style dict, label or None)."""
+def _per_joint(runs: Runs, title: str, ylabel: str, series, ncol: int = 4,
+               proxies: Sequence[tuple[dict, str]] = ()) -> Figure:
+    """One row per joint; ``series(run, j, label, colour)`` -> list of (y, style, label);
+    ``proxies``: extra legend entries (style, label) without data."""
     run0 = _first(runs)
     nj = len(run0.joint_names)
     fig = Figure(figsize=(8, 2.0 * nj + 0.6), dpi=DPI)
@@ -174,13 +195,13 @@ def _per_joint(runs: Runs, title: str, ylabel: str, series) -> Figure:
     for j, ax in enumerate(axes):
         for (label, run), c in zip(runs, _colours(len(runs))):
             for y, style, lab in series(run, j, label, c):
-                ax.plot(run.t, y, **style, label=lab if j == 0 else None)
+                ax.plot(run.t, y, **style, label=lab)
         name = run0.joint_names[j]
         ax.set_ylabel(ylabel.replace("{i}", name[1:]))
     axes[-1].set_xlabel("time t (s)")
-    fig.suptitle(title, fontsize=11)
-    _legend(axes[0], loc="lower right", ncol=min(4, len(runs) + 1))
-    fig.tight_layout()
+    for style, lab in proxies:
+        axes[0].plot([], [], **style, label=lab)
+    _top_legend(fig, axes, title, ncol)
     return fig
 
 
@@ -193,15 +214,15 @@ def tracking_errors(runs: Runs) -> Figure:
 def control_torques(runs: Runs) -> Figure:
     """Commanded torque T_i [N m] per joint, applied torque dashed where faults change it (Figs. 16-17)."""
     def series(run: RunData, j: int, label: str, c: Any):
-        out = [(run.torque_cmd[:, j], dict(color=c, linewidth=1.1), f"{label} commanded")]
+        out = [(run.torque_cmd[:, j], dict(color=c, linewidth=1.1), label)]
         app = run.torque_applied
         if app is not None and not np.allclose(app[:, j], run.torque_cmd[:, j], equal_nan=True):
-            out.append((app[:, j], dict(color=c, linewidth=0.9, linestyle="--", alpha=0.8), f"{label} applied"))
+            out.append((app[:, j], dict(color=c, linewidth=0.9, linestyle="--", alpha=0.8), None))
         return out
-    fig = _per_joint(runs, "Control torques $T_i$ (solid: commanded; dashed: applied, after the faults)",
-                     "$T_{i}$ (N m)", series)
-    _legend(fig.axes[0], loc="lower right", ncol=2)
-    return fig
+    return _per_joint(runs, "Control torques $T_i$ (solid: commanded; dashed: applied, after the faults)",
+                      "$T_{i}$ (N m)", series, ncol=len(runs) + 2,
+                      proxies=[(dict(color="0.2", linewidth=1.1), "commanded"),
+                               (dict(color="0.2", linewidth=0.9, linestyle="--"), "applied (after the faults)")])
 
 
 def uncertainty(runs: Runs) -> Figure:
@@ -225,10 +246,9 @@ def uncertainty(runs: Runs) -> Figure:
         name = run0.joint_names[j]
         for lab, run in have_hat:
             c = colours[lab]
-            ax.plot(run.t, run.U_hat[:, j], color=c, linewidth=1.1, label=f"{lab} $\\hat U$" if j == 0 else None)
+            ax.plot(run.t, run.U_hat[:, j], color=c, linewidth=1.1, label=lab if j == 0 else None)
             if run.U_true is not None:
-                ax.plot(run.t, run.U_true[:, j], color=c, linewidth=0.9, linestyle=":",
-                        label=f"{lab} $U$" if j == 0 else None)
+                ax.plot(run.t, run.U_true[:, j], color=c, linewidth=0.9, linestyle=":")
                 axes[j, 1].plot(run.t, run.U_true[:, j] - run.U_hat[:, j], color=c, linewidth=1.1,
                                 label=lab if j == 0 else None)
         ax.set_ylabel(f"$\\hat U_{{{name[1:]}}}$ (N m)")
@@ -243,22 +263,20 @@ def uncertainty(runs: Runs) -> Figure:
         title = "Lumped uncertainty: estimate $\\hat U$ and true $U$ (left), estimation error $U - \\hat U$ (right)"
     else:
         title = "Adaptive estimate $\\hat U$ (the true $U$ is not recorded in bags: $\\hat U$ only)"
-    fig.suptitle(title, fontsize=11)
-    _legend(axes[0, 0], loc="lower right", ncol=2)
-    if ncol == 2:
-        _legend(axes[0, 1], loc="lower right")
-    fig.tight_layout()
+    if have_true:
+        axes[0, 0].plot([], [], color="0.2", linewidth=1.1, label="$\\hat U$ (estimate)")
+        axes[0, 0].plot([], [], color="0.2", linewidth=0.9, linestyle=":", label="$U$ (true, simulation)")
+    _top_legend(fig, [axes[0, 0]], title, ncol=len(runs) + 2)
     return fig
 
 
 def sliding_variables(runs: Runs) -> Figure:
     """The sliding variables s_i of the controller (eq. 19/33), per joint."""
-    fig = _per_joint(runs, "Sliding variables $s_i$", "$s_{i}$ (rad s$^{1-\\alpha}$)",
-                     lambda run, j, label, c: [] if run.s is None else
-                     [(run.s[:, j], dict(color=c, linewidth=1.1), label)])
-    if all(r.s is None for _, r in runs):
-        fig.suptitle("Sliding variables $s_i$: not recorded in these runs", fontsize=11)
-    return fig
+    none = all(r.s is None for _, r in runs)
+    return _per_joint(runs, "Sliding variables $s_i$" + (": not recorded in these runs" if none else ""),
+                      "$s_{i}$ (rad s$^{1-\\alpha}$)",
+                      lambda run, j, label, c: [] if run.s is None else
+                      [(run.s[:, j], dict(color=c, linewidth=1.1), label)])
 
 
 # ---------------------------------------------------------------- workspace

@@ -167,6 +167,8 @@ class HostSession:
         self._prev_t_us: int | None = None
         self._clear_seq = None
         self._qdot: np.ndarray | None = None
+        self._driving = False
+        self._clear_ns = now
 
     def _send(self, msg: P.Message, now: int) -> int:
         seq = self._tx_seq
@@ -395,9 +397,10 @@ class HostSession:
             self._command(now)
         if now - self._last_hb >= c.heartbeat_ms * _MS:
             self._heartbeat(now)
-        period = c.keepalive_ms if self._drive_wanted(now) else c.idle_command_ms
-        if now - self._last_cmd >= period * _MS:
-            self._command(now)
+        wanted = self._drive_wanted(now)
+        period = c.keepalive_ms if wanted else c.idle_command_ms
+        if now - self._last_cmd >= period * _MS or (self._driving and not wanted):
+            self._command(now)          # at once when driving must stop (stale effort, latch)
         self._update_state(now)
 
     def _heartbeat(self, now: int) -> None:
@@ -424,9 +427,10 @@ class HostSession:
             cmd = P.Command.estop()
         elif latched and self.enabled and not self.stale:
             may_clear = self._clear_pending or (latched == _WATCHDOG and self.config.rearm_after_watchdog)
-            # one CLEAR_FAULTS at a time: again only once the myRIO processed the
-            # last one and still reports the latch
-            resend = self._clear_seq is None or (
+            # one CLEAR_FAULTS at a time: again once the myRIO processed the last
+            # one and still reports the latch, or when it was lost (not acknowledged
+            # within idle_command_ms)
+            resend = self._clear_seq is None or now - self._clear_ns >= self.config.idle_command_ms * _MS or (
                 self._last_cmd_seq is not None and P.wrap_delta(self._last_cmd_seq, self._clear_seq) >= 0)
             cmd = P.Command.disable(clear_faults=bool(may_clear and resend))
         elif self._drive_wanted(now):
@@ -439,8 +443,9 @@ class HostSession:
             cmd = P.Command.disable()
         seq = self._send(cmd, now)
         if cmd.flags & _CLEAR:
-            self._clear_seq = seq
+            self._clear_seq, self._clear_ns = seq, now
         self._applied = applied
+        self._driving = bool(cmd.flags & P.CommandFlags.ENABLE)
         self._last_cmd = now
         self.counts["commands"] += 1
         self._win["commands"] += 1

@@ -21,8 +21,9 @@ keep-last ``queue_depth`` (1000).  Reliable matches the nodes' publishers
 (``STATE_QOS``/``COMMAND_QOS``, ``CLOCK_PUB_QOS`` for /clock, all reliable
 keep-last <= 10: :data:`PUB_QOS`); a BEST_EFFORT publisher cannot match and
 is not recorded.  The reader's depth is the recorder's own slack: with the
-topics' depth 10 (10 ms at 1 kHz) the bench lost 14 % of 7 x 1 kHz on this
-2-core machine under load, with 1000 nothing (``record_bench_report``).
+topics' depth 10 (10 ms at 1 kHz) the bench lost 0.6-14 % of 7 x 1 kHz on
+this shared 2-core machine (load 2.5-3), with 1000 nothing, also at 2 x 7 kHz
+(``record_bench_report``; ~32 µs of CPU per message with the EventsExecutor).
 A topic enters the bag with its first message, with the offered QoS of the
 publishers seen then (as rosbag2 does); topics without messages are added,
 empty, when the bag closes.  Each subscription logs ``matched <topic>: N
@@ -175,7 +176,10 @@ class RecorderNode(Node):
         self.get_logger().info(f"matched {topic}: {status.current_count} publisher(s)")
 
     def _add(self, topic: str) -> None:
-        offered = self.get_publishers_info_by_topic(topic)
+        try:
+            offered = self.get_publishers_info_by_topic(topic)
+        except Exception:  # noqa: BLE001 - graph query at shutdown: the QoS metadata is not worth a lost bag
+            offered = []
         self.bag.add_topic(topic, layout.TOPIC_TYPES[topic], offered or self.qos)
         self._added.add(topic)
 

@@ -164,8 +164,8 @@ def write_run(run: RunData, path: str | os.PathLike[str], *, config: Mapping[str
     ``config`` (JSON-able) is stored in the bag; ``segments`` and ``faults``
     are added from the run (``[[name, t0, t1], ...]``, ``[{'onset': t}, ...]``)
     when the configuration lacks them, so :func:`load_run` gets them back.
-    Refuses an existing ``path`` unless ``overwrite``. About 0.3 s per 10 k
-    samples (70 k messages).
+    Refuses an existing ``path`` unless ``overwrite``. ~0.5 s for 10 k samples
+    (70 k messages), most of it in ``BagWriter.write``.
     """
     if not isinstance(run, RunData):
         raise DomainError(f"run must be a RunData, got {type(run).__name__}")
@@ -265,23 +265,23 @@ def _vector(arr: TopicArrays, names: tuple[str, ...]) -> np.ndarray:
     return data if perm is None else data[:, perm]
 
 
-def _match_nearest(grid: np.ndarray, keys: np.ndarray, tol: float) -> tuple[np.ndarray, np.ndarray]:
-    """(grid index, source index) pairs: each key to its nearest grid value within ``tol``; first key wins."""
-    if len(keys) == 0 or len(grid) == 0:
+def _match_nearest(grid: np.ndarray, keys: np.ndarray, tol: int) -> tuple[np.ndarray, np.ndarray]:
+    """(grid index, source index) pairs: each key [ns] to the nearest grid value within ``tol``;
+    of several keys for one sample the first wins."""
+    if len(keys) == 0:
         return np.zeros(0, dtype=np.intp), np.zeros(0, dtype=np.intp)
-    i = np.clip(np.searchsorted(grid, keys), 1, len(grid) - 1) if len(grid) > 1 else np.zeros(len(keys), np.intp)
-    if len(grid) > 1:
-        i = np.where(np.abs(keys - grid[i - 1]) <= np.abs(keys - grid[i]), i - 1, i)
+    i = np.clip(np.searchsorted(grid, keys), 1, len(grid) - 1)
+    i = np.where(np.abs(keys - grid[i - 1]) <= np.abs(keys - grid[i]), i - 1, i)
     ok = np.abs(keys - grid[i]) <= tol
     return _first(i[ok], np.flatnonzero(ok))
 
 
 def _first(gi: np.ndarray, si: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    _, first = np.unique(gi, return_index=True)   # unique sorts; the first occurrence per grid sample
+    _, first = np.unique(gi, return_index=True)   # the first occurrence per grid sample
     return gi[first], si[first]
 
 
-def _match_preceding(grid_log: np.ndarray, logs: np.ndarray, window: float) -> tuple[np.ndarray, np.ndarray]:
+def _match_preceding(grid_log: np.ndarray, logs: np.ndarray, window: int) -> tuple[np.ndarray, np.ndarray]:
     """Each log time to the grid sample with the nearest log time at or before it, if < ``window`` earlier."""
     i = np.searchsorted(grid_log, logs, side="right") - 1
     ok = i >= 0
@@ -289,11 +289,14 @@ def _match_preceding(grid_log: np.ndarray, logs: np.ndarray, window: float) -> t
     return _first(i[ok], np.flatnonzero(ok))
 
 
-def _place(n: int, j: int, pairs: tuple[np.ndarray, np.ndarray], values: np.ndarray) -> np.ndarray:
-    out = np.full((n, j), np.nan)
-    gi, si = pairs
-    out[gi] = values[si]
+def _place(shape: tuple[int, int], pairs: tuple[np.ndarray, np.ndarray], values: np.ndarray) -> np.ndarray:
+    out = np.full(shape, np.nan)
+    out[pairs[0]] = values[pairs[1]]
     return out
+
+
+def _stamp_row_ns(rows: dict[str, np.ndarray]) -> np.ndarray:
+    return np.round(rows["stamp"][:, 0] * _NS).astype(np.int64)
 
 
 def _none_if_empty(a: np.ndarray | None) -> np.ndarray | None:
@@ -305,75 +308,71 @@ def load_run(path: str | os.PathLike[str]) -> RunData:
     recovered/truncated (see the module docstring for the alignment rules)."""
     config = read_config(path)
     arrays = read_topic_arrays(path)
-    js = arrays.get(layout.JOINT_STATES)
-    if js is None or len(js) < 2:
-        raise DomainError(f"{path}: {layout.JOINT_STATES} has {0 if js is None else len(js)} messages; "
-                          f"a run needs at least 2 (topics: {sorted(arrays)})")
+    js, ref = arrays.get(layout.JOINT_STATES), arrays.get(layout.REFERENCE)
+    for topic, arr in ((layout.JOINT_STATES, js), (layout.REFERENCE, ref)):
+        if arr is None or len(arr) < 2:
+            raise DomainError(f"{path}: {topic} has {0 if arr is None else len(arr)} messages; a run needs "
+                              f"at least 2 (topics with arrays: {sorted(arrays)})")
     names = js.names
     stamp, first = np.unique(js.stamp, return_index=True)   # sorted, duplicates dropped
     log = js.log_time[first]
-    n, j = len(stamp), len(names)
+    shape = (len(stamp), len(names))
     q = _joint_cols(js, "position", names)
     if q is None:
         raise DomainError(f"{path}: {layout.JOINT_STATES} carries no positions")
-    q, qd = q[first], _joint_cols(js, "velocity", names)
-    qd = None if qd is None else qd[first]
-    period = float(np.median(np.diff(stamp)))   # [ns], like stamp and log
-    tol = 0.25 * period
-    log_period = float(np.median(np.diff(log))) if n > 1 else period
-    fields: dict[str, Any] = {"qdot": qd}
+    qd = _joint_cols(js, "velocity", names)
+    fields: dict[str, Any] = {"q": q[first], "qdot": None if qd is None else qd[first]}
+    period = int(np.median(np.diff(stamp)))                  # [ns], like stamp and log
+    tol = period // 4
+    log_window = max(1, int(np.median(np.diff(log)))) // 2
 
-    ref = arrays.get(layout.REFERENCE)
-    q_ref = np.full((n, j), np.nan)
-    if ref is not None and len(ref):
-        pairs = _match_nearest(stamp.astype(float), ref.stamp.astype(float), tol)
-        q_ref = _place(n, j, pairs, _joint_cols(ref, "position", names))
-        for key, field in (("qdot_ref", "velocity"), ("qddot_ref", "effort")):
-            v = _joint_cols(ref, field, names)
-            fields[key] = None if v is None else _place(n, j, pairs, v)
+    pairs = _match_nearest(stamp, ref.stamp, tol)
+    fields["q_ref"] = _place(shape, pairs, _joint_cols(ref, "position", names))
+    for key, field in (("qdot_ref", "velocity"), ("qddot_ref", "effort")):
+        v = _joint_cols(ref, field, names)
+        fields[key] = None if v is None else _place(shape, pairs, v)
 
     t = stamp / _NS
-    torque_row = None
+    torque_row = np.full(shape, np.nan)
     cs = arrays.get(layout.CONTROLLER_STATE)
     if cs is not None and len(cs):
         rows = _rows_of(cs, layout.CONTROLLER_FIELDS, names)
-        row_t = rows["stamp"][:, 0]
-        pairs = _match_nearest(stamp.astype(float), np.round(row_t * _NS), tol)
-        t = t.copy()
-        t[pairs[0]] = row_t[pairs[1]]
+        pairs = _match_nearest(stamp, _stamp_row_ns(rows), tol)
+        t[pairs[0]] = rows["stamp"][pairs[1], 0]           # the float time the controller used
         for key in ("s", "U_hat", "saturated"):
-            fields[key] = _none_if_empty(_place(n, j, pairs, rows[key]))
-        torque_row = _place(n, j, pairs, rows["torque"])
+            fields[key] = _none_if_empty(_place(shape, pairs, rows[key]))
+        torque_row = _place(shape, pairs, rows["torque"])
 
     def by_log(topic: str) -> np.ndarray | None:
         arr = arrays.get(topic)
         if arr is None or len(arr) == 0:
             return None
-        return _place(n, j, _match_preceding(log, arr.log_time, 0.5 * log_period), _vector(arr, names))
+        return _place(shape, _match_preceding(log, arr.log_time, log_window), _vector(arr, names))
 
-    torque_cmd = by_log(layout.EFFORT_COMMAND)
-    if torque_cmd is None:
-        torque_cmd = torque_row if torque_row is not None else np.full((n, j), np.nan)
-    elif torque_row is not None:
-        torque_cmd = np.where(np.isnan(torque_cmd), torque_row, torque_cmd)
+    cmd = by_log(layout.EFFORT_COMMAND)
+    fields["torque_cmd"] = torque_row if cmd is None else np.where(np.isnan(cmd), torque_row, cmd)
     fields["torque_applied"] = by_log(layout.EFFORT_APPLIED)
-
     fa = arrays.get(layout.FAULT)
     if fa is not None and len(fa):
         rows = _rows_of(fa, layout.FAULT_FIELDS, names)
-        pairs = _match_nearest(stamp.astype(float), np.round(rows["stamp"][:, 0] * _NS), tol)
-        fields["fault"] = _place(n, j, pairs, rows["added"])
+        fields["fault"] = _place(shape, _match_nearest(stamp, _stamp_row_ns(rows), tol), rows["added"])
 
-    keep = np.isfinite(q_ref).all(axis=1) & np.isfinite(torque_cmd).all(axis=1) & np.isfinite(q).all(axis=1)
-    dropped = int(n - np.count_nonzero(keep))
-    if dropped:
-        warnings.warn(f"{path}: {dropped} of {n} joint-state samples have no matching reference or effort "
-                      f"command (or non-finite values) and were dropped", stacklevel=2)
-    sel = {k: (None if v is None else v[keep]) for k, v in fields.items()}
+    if config.get("mode") == "realtime":
+        # wall-clock stamps: the run's time origin is its first joint state (the
+        # planner and the fault injector count from their first tick too)
+        t = t - t[0]
+    keep = np.all([np.isfinite(fields[k]).all(axis=1) for k in ("q", "q_ref", "torque_cmd")], axis=0)
+    if not keep.all():
+        warnings.warn(f"{path}: {int(np.count_nonzero(~keep))} of {len(keep)} joint-state samples have no "
+                      f"matching reference or torque command (or non-finite values) and were dropped",
+                      stacklevel=2)
+    if np.count_nonzero(keep) < 2:
+        raise DomainError(f"{path}: fewer than 2 joint-state samples have a matching reference and torque "
+                          f"command (topics: {sorted(arrays)})")
     faults = config.get("faults")
     onsets = sorted({float(f["onset"]) for f in faults if isinstance(f, Mapping) and "onset" in f}) \
         if isinstance(faults, list) else []
-    run = RunData(t=t[keep], q=q[keep], q_ref=q_ref[keep], torque_cmd=torque_cmd[keep], **sel,
+    run = RunData(t=t[keep], **{k: (None if v is None else v[keep]) for k, v in fields.items()},
                   segments=[tuple(s) for s in config.get("segments") or ()], fault_onsets=tuple(onsets),
                   joint_names=names, meta=config)
     _warn_if_short(path, run, config, period / _NS)

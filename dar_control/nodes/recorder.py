@@ -83,7 +83,7 @@ PUB_QOS = {layout.REFERENCE: STATE_QOS, layout.JOINT_STATES: STATE_QOS, layout.E
            layout.EFFORT_APPLIED: COMMAND_QOS, layout.CONTROLLER_STATE: STATE_QOS, layout.FAULT: STATE_QOS,
            layout.CLOCK: CLOCK_PUB_QOS}
 
-PARAMS = [
+SPECS = [
     ParamSpec("output", "", "bag directory to create (required); refused if it exists unless overwrite",
               read_only=True),
     ParamSpec("overwrite", False, "replace an existing bag directory at output", read_only=True),
@@ -125,7 +125,7 @@ class RecorderNode(Node):
 
     def __init__(self) -> None:
         super().__init__("recorder")
-        self.params = p = declare_parameters(self, PARAMS, check=_check)
+        self.params = p = declare_parameters(self, SPECS, check=_check)
         config = json.loads(p["config_json"]) if p["config_json"].strip() else {}
         for topic in p["topics"]:   # load the typestore now: the first message of a topic must not stall
             msgdefs.msgdef(layout.TOPIC_TYPES[topic])

@@ -52,6 +52,8 @@ setup(
             "fault_injector = dar_sim.nodes.fault_injector:main",
             "plant = dar_sim.nodes.plant:main",
             "recorder = dar_control.nodes.recorder:main",
+            "myrio_bridge = dar_control.hardware.bridge_node:main",
+            "dar-myrio-emulator = dar_sim.myrio_emulator:main",
         ],
     },
 )

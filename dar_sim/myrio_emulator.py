@@ -259,6 +259,21 @@ class MyrioEmulator:
         self._pending: list[str] = []
         self._q0 = np.array(plant.q, dtype=float)
         self._t0 = time.monotonic()
+        self._counts: tuple[int, ...] | None = None
+        self._startup_control()
+
+    def _startup_control(self) -> None:
+        """A control file left from an earlier run: take its settings, not its one-shot actions."""
+        if self.control_file is None or not self.control_file.exists():
+            return
+        st = self.control_file.stat()
+        self._control_stamp = (st.st_ino, st.st_mtime_ns, st.st_size)
+        try:
+            d = json.loads(self.control_file.read_text())
+            self.faults.s.update({k: val for k, val in d.items() if k not in ACTIONS})
+        except (ValueError, OSError, AttributeError) as err:
+            self.counts["control_errors"] += 1
+            self.log(f"control file ignored: {err}")
 
     # runtime control
     def request(self, action: str) -> None:
@@ -323,6 +338,7 @@ class MyrioEmulator:
             if not dev.outputs_live and self.brake:
                 self.plant.qdot[:] = 0.0      # held by the brake: at rest, time frozen
                 return
+            self._counts = None
             tau = self.actuator.applied(dev.duties, self.plant.qdot) if dev.outputs_live else np.zeros(4)
             try:
                 self.plant.step(tau, self.dt)
@@ -331,11 +347,15 @@ class MyrioEmulator:
                 self.log(f"plant diverged ({err}); DRIVER_FAULT, arms reset to q0")
                 dev.driver_fault()
                 self.plant.reset(self._q0)
+                self._counts = None
                 return
 
     def encoders(self) -> tuple[int, ...]:
-        c = self.actuator.calibration.q_to_counts(self.plant.q)
-        return tuple(int(((x + (_I32 >> 1)) % _I32) - (_I32 >> 1)) for x in c)
+        """The FPGA counters: q quantised by the calibration, as wrapping i32."""
+        if self._counts is None:
+            c = self.actuator.calibration.q_to_counts(self.plant.q)
+            self._counts = tuple(int(((x + (_I32 >> 1)) % _I32) - (_I32 >> 1)) for x in c)
+        return self._counts
 
     def status(self, now: float) -> dict[str, Any]:
         return {

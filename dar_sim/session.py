@@ -137,8 +137,16 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
     if plant == "sim":
         nodes.append(("plant", [_exe("plant"), *_ros_args({**common, "duration_s": options.duration or 0.0,
                                                              "min_subscribers": 3})]))
+    elif plant == "myrio-emulator":
+        # the emulated myRIO behind a real pty pair, and the bridge in front of it
+        link = record_dir.parent / f".{record_dir.name}.myrio"
+        emu = [_exe("dar-myrio-emulator"), "--pty", "--link", str(link), "--status-file", f"{link}.json",
+               "--control", f"{link}.ctl"] + (["--params", params_file] if params_file else [])
+        nodes.append(("myrio_emulator", emu))
+        nodes.append(("myrio_bridge", [_exe("myrio_bridge"), *_ros_args(
+            {"port": str(link), "enabled": True, "stale_ms": 50.0, "use_sim_time": False})]))
     else:
-        raise SessionError(f"--plant {plant}: not available yet; allowed {list(PLANTS[:1])}")
+        raise SessionError(f"--plant {plant!r} is unknown; allowed {list(PLANTS)}")
     nodes += [("fault_injector", [_exe("fault_injector"), *_ros_args(faults)]),
               ("controller", [_exe("controller"), *_ros_args(ctrl)]),
               ("trajectory_planner", [_exe("trajectory_planner"), *_ros_args(plan)])]
@@ -147,7 +155,14 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
 
 def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | Path | None = None, *,
                 plant: str = "sim", progress: bool = True, timeout_s: float | None = None) -> dict:
-    """Run one session; returns {'bag': path, 'wall_time_s', 'codes': {node: exit code}}."""
+    """Run one session; returns {'bag': path, 'wall_time_s', 'codes': {node: exit code}}.
+
+    ``plant='myrio-emulator'`` replaces the plant node by the myRIO bridge and
+    the emulator over a pty pair; that loop runs on wall-clock time, so the
+    session runs in realtime mode.
+    """
+    if plant == "myrio-emulator":
+        mode = "realtime"
     scn = build_scenario(options)                  # validates the options before any process starts
     config = scn.describe() | {"mode": mode, "plant": plant}
     record_dir = Path(record_dir) if record_dir else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
@@ -167,7 +182,9 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
         for p in procs:
             p.start(env)
         plant_proc = procs[1]
-        while plant_proc.poll() is None:
+        status = Path(str(procs[1].argv[procs[1].argv.index("--status-file") + 1])) \
+            if plant == "myrio-emulator" else None
+        while plant_proc.poll() is None and not _emulated_done(status, scn.duration):
             dead = [p for p in procs if p.poll() is not None and p is not plant_proc]
             if dead:
                 raise SessionError(f"node {dead[0].name} exited with code {dead[0].code}:\n{dead[0].tail()}")
@@ -176,7 +193,7 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
             if bar is not None:
                 bar.update(_sim_time(plant_proc.log) - bar.n)
             time.sleep(0.2)                          # a supervisor poll, not a test wait
-        if plant_proc.code != 0:
+        if status is None and plant_proc.code != 0:
             raise SessionError(f"node plant exited with code {plant_proc.code}:\n{plant_proc.tail()}")
     except KeyboardInterrupt:
         interrupted = True
@@ -195,6 +212,16 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
         raise SessionError(f"node(s) exited with errors: {bad} (logs in {logs})")
     return {"bag": record_dir, "wall_time_s": time.monotonic() - t0, "codes": codes, "config": config,
             "logs": logs, "steps": scn.steps, "sim_time_s": scn.duration}
+
+
+def _emulated_done(status: Path | None, duration: float) -> bool:
+    """The emulated plant has been driven for ``duration`` (its status file)."""
+    if status is None:
+        return False
+    try:
+        return json.loads(status.read_text()).get("plant_t", 0.0) >= duration
+    except (OSError, ValueError):
+        return False
 
 
 _PROGRESS = re.compile(rb"progress t = ([0-9.]+) s")

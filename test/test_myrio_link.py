@@ -29,7 +29,7 @@ from dar_control.hardware.bridge_core import BRIDGE_STATUS_FIELDS, Actuator, Bac
 from dar_control.hardware.session import HostSession
 from dar_control.hardware.transport import SerialLink
 from dar_sim.myrio_emulator import write_control
-from ros_harness import NodeProcess, wait_until
+from ros_harness import REPO, NodeProcess, wait_until
 
 Q0 = np.array([0.0, 5 * math.pi / 6, math.pi, -5 * math.pi / 6])
 START_TIMEOUT = 120.0      # the emulator builds the scenario and loads numba caches
@@ -182,6 +182,35 @@ def test_emulator_survives_garbage_and_corrupted_frames_from_the_host(emulator):
         host.close()
 
 
+def test_emulator_link_file_and_sigusr1_silence(tmp_path):
+    link_file = tmp_path / "myrio.path"
+    argv = [sys.executable, "-m", "dar_sim.myrio_emulator", "--pty", "--link-file", str(link_file),
+            "--silence-s", "0.5"]
+    proc = NodeProcess(argv, dict(os.environ), tmp_path / "emulator.log")
+    try:
+        proc.wait_for_output("serving", timeout=START_TIMEOUT)
+        path = Path(link_file.read_text().strip())
+        assert path.exists() and str(path).startswith("/dev/pts/")
+        host = RawHost(path)
+        try:
+            host.handshake()
+            gap_start, _ = host.until(lambda m: isinstance(m, P.State), 1.0, "STATE")
+            proc.send_signal(signal.SIGUSR1)
+            t0 = time.monotonic()
+            while time.monotonic() - t0 < 5.0:           # find the gap in the STATE stream
+                for t, f in host.pump():
+                    if isinstance(f.msg, P.State):
+                        if t - gap_start > 0.3:
+                            assert t - gap_start < 1.5
+                            return
+                        gap_start = t
+            raise AssertionError("no STATE gap of 0.3-1.5 s after SIGUSR1")
+        finally:
+            host.close()
+    finally:
+        proc.stop()
+
+
 # ===================================================== ROS-free transport
 def test_serial_link_reconnects_after_unplug_and_replug(emulator):
     emu = emulator()
@@ -228,9 +257,9 @@ def rig(ros_env, tmp_path):
             self.emu = Emulator(tmp_path, *emu_args, start=ros_env.start)
             return self
 
-        def bridge(self, *params: str) -> NodeProcess:
-            args = ["--ros-args", "-p", f"port:={self.emu.link}", "-p", "status_rate_hz:=20.0",
-                    "-p", "reconnect_max_s:=0.2"]
+        def bridge(self, *params: str, params_file: str | None = None) -> NodeProcess:
+            args = ["--ros-args"] + (["--params-file", params_file] if params_file else [])
+            args += ["-p", f"port:={self.emu.link}", "-p", "status_rate_hz:=20.0", "-p", "reconnect_max_s:=0.2"]
             for p in params:
                 args += ["-p", p]
             self.node = ros_env.start_module("dar_control.hardware.bridge_node", *args, name="myrio_bridge")
@@ -264,7 +293,7 @@ def rig(ros_env, tmp_path):
 @pytest.mark.ros
 def test_bridge_publishes_drives_and_disables_on_exit(rig):
     rig.start()
-    node = rig.bridge()
+    node = rig.bridge(params_file=str(REPO / "config" / "hardware.yaml"))   # bring-up limits 0.5 N m, 30 %
     js = rig.joint_states(5)[-1]
     assert list(js.name) == ["q1", "q2", "q3", "q4"]
     np.testing.assert_allclose(js.position, Q0, atol=2e-3)       # 4096 counts/rev, held by the brake
@@ -344,3 +373,14 @@ def test_bridge_counts_corrupted_bytes_and_never_delivers_them(rig):
     pos = np.array([m.position for m in msgs])
     assert np.all(np.isfinite(pos)) and np.abs(pos - Q0).max() < 2e-3   # a corrupted frame never got through
     assert rig.node.alive() and rig.emu.proc.alive()
+
+
+@pytest.mark.ros
+def test_every_hardware_yaml_key_is_a_declared_parameter():
+    """rclpy ignores undeclared names in a params file: a typo would pass silently."""
+    from dar_control.hardware.bridge_core import load_hardware_yaml
+    from dar_control.hardware.bridge_node import SPECS
+    names = {sp.name for sp in SPECS}
+    flat = load_hardware_yaml()
+    assert set(flat) <= names, sorted(set(flat) - names)
+    assert names <= set(flat), sorted(names - set(flat))    # the file documents every parameter

@@ -28,6 +28,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="one label per bag (default: from the stored configuration: controller, alpha, faults)")
     p.add_argument("--overwrite", action="store_true", help="write into an existing --out, replacing its files")
     p.add_argument("--no-paper", action="store_true", help="leave the paper's Table V out of the tables")
+    p.add_argument("--no-figures", action="store_true", help="tables only (no PNG figures)")
     p.add_argument("--paper-approach", default=None, choices=sorted(PAPER_TABLE_V),
                    help="which approach of Table V to show (default: AIFO-FTSMC (FO=0.95))")
     return p
@@ -40,7 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     paper: bool | str = False if a.no_paper else (a.paper_approach or True)
     command = "dar-analyze " + " ".join(shlex.quote(x) for x in (sys.argv[1:] if argv is None else argv))
     try:
-        rep = analyze_bags(a.bags, a.out, labels=a.labels, overwrite=a.overwrite, paper=paper, command=command)
+        rep = analyze_bags(a.bags, a.out, labels=a.labels, overwrite=a.overwrite, paper=paper, command=command,
+                           figures=not a.no_figures)
     except (DarError, OSError) as exc:
         print(f"dar-analyze: error: {exc}", file=sys.stderr)
         return 2

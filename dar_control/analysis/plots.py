@@ -108,8 +108,9 @@ def _decorate(axes: Sequence[Any], runs: Runs, *, label_top: bool = True) -> Non
                 continue
             ax.axvline(onset, color="tab:red", linestyle=":", linewidth=1.0, zorder=1)
             if k == 0:
-                ax.text(onset, 0.88, f"{text} ({onset:g} s) ", transform=trans, fontsize=7, color="tab:red",
-                        va="top", ha="right", rotation=90)
+                ax.text(onset, 0.88, f"{text} ({onset:g} s)", transform=trans, fontsize=7, color="tab:red",
+                        va="top", ha="right", rotation=90, zorder=5,
+                        bbox=dict(facecolor="white", alpha=0.7, edgecolor="none", pad=0.8))
         ax.set_xlim(min(float(r.t[0]) for _, r in runs), t_end)
         ax.grid(True, linewidth=0.4, alpha=0.5)
 

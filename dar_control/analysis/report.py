@@ -275,12 +275,12 @@ def _report_md(rep: Report, tables: str, title: str | None, command: str | None)
 
 def analyze_bags(bags: Sequence[str | os.PathLike[str]], out_dir: str | os.PathLike[str], *,
                  labels: Sequence[str] | None = None, overwrite: bool = False, paper: bool | str = True,
-                 command: str | None = None) -> Report:
+                 command: str | None = None, figures: bool = True) -> Report:
     """Load ``bags`` and :func:`write_report` into ``out_dir`` (refused if it
     exists, unless ``overwrite``, before anything is loaded)."""
     _check_out(Path(out_dir), overwrite)
     runs = load_runs(bags, labels)
-    return write_report(runs, out_dir, overwrite=overwrite, paper=paper, command=command,
+    return write_report(runs, out_dir, overwrite=overwrite, paper=paper, command=command, figures=figures,
                         title=f"Analysis of {len(runs)} run(s)")
 
 

@@ -176,6 +176,14 @@ class TorquePwmMap:
         return tau_m - self.friction_offset * np.clip(w / self.friction_velocity_band, -1.0, 1.0)
 
 
+def _checked(name: str, value: Any) -> np.ndarray:
+    """finite_array's check with a fast path for the 1 kHz loop (same errors)."""
+    a = np.asarray(value, dtype=np.float64)
+    if a.shape == (N,) and np.isfinite(a).all():
+        return a
+    return v.finite_array(name, value, (N,))
+
+
 @dataclass(frozen=True)
 class Actuation:
     duties: tuple[int, int, int, int]
@@ -196,13 +204,10 @@ class Actuator:
 
     def command(self, tau_q: Any, qdot: Any = None) -> Actuation:
         """Torque command (4,) [N m] and joint rates -> duties. DomainError on NaN/shape."""
-        tau = v.finite_array("tau_q", tau_q, (N,))
+        tau = _checked("tau_q", tau_q)
         lim = np.minimum(np.maximum(tau, -self.torque_limit), self.torque_limit)
         cal, tmap = self.calibration, self.torque_map
-        if qdot is None:
-            rate = np.zeros(N)
-        else:
-            rate = cal.T_inv @ v.finite_array("qdot", qdot, (N,))
+        rate = np.zeros(N) if qdot is None else cal.T_inv @ _checked("qdot", qdot)
         duty, sat = tmap._duty(cal.T.T @ lim, rate)
         applied = cal.T_inv.T @ tmap.torque(duty, rate)
         return Actuation(tuple(duty.tolist()), applied,  # type: ignore[arg-type]

@@ -182,6 +182,8 @@ class SerialLink:
                         continue
                 try:
                     data = self._port.read(self._port.in_waiting or 1)
+                    if data and self._port.in_waiting:    # woke on a frame's first byte: take the rest
+                        data += self._port.read(self._port.in_waiting)
                 except _SERIAL_ERRORS as err:
                     self._drop(f"read failed ({err})")
                     delay = self.backoff.next_delay()

@@ -110,7 +110,8 @@ class ControllerNode(Node):
         elif self.refs and self.ref_fresh.fresh:
             ref = next(reversed(self.refs.values()))
         else:
-            self.go_safe("no fresh reference")
+            if self.last_stamp is not None:
+                self.go_safe("no fresh reference")
             return
         dt = 0.0 if self.last_stamp is None else (s.stamp_ns - self.last_stamp) * 1e-9
         tau = self.core.step(s.position, s.velocity, ref[0], ref[1], ref[2], dt)
@@ -124,7 +125,9 @@ class ControllerNode(Node):
         self.state_pub.publish(self.state_msg.make(rows))
 
     def watchdog(self) -> None:
-        if self.state_fresh.fresh and self.ref_fresh.fresh:
+        # Before the first tick nothing is stale: a controller that never started
+        # commands nothing (the plant stays braked, the planner holds the start).
+        if self.last_stamp is None or (self.state_fresh.fresh and self.ref_fresh.fresh):
             return
         what = "joint_states" if not self.state_fresh.fresh else "reference"
         self.go_safe(f"{what} stale ({min(self.state_fresh.age_s(), 1e9):.3f} s old)")

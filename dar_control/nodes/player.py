@@ -26,6 +26,7 @@ logs how many messages it published and how late they were (p50/p99/max).
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import math
 import os
@@ -47,7 +48,7 @@ from dar_control.recording.bag import Scan
 _NS = 1_000_000_000
 PREFETCH = 200_000          # messages read ahead (and the largest bag cached for --loop)
 RELIABLE_DEPTH = 1000      # history depth of reliable keep-last publishers (>= the recorded one)
-_SPIN_S = 0.0015            # below this a deadline is waited for with sleep(), above with Event.wait()
+SPIN_S = 0.0002             # the last 0.2 ms before a deadline are spun, not slept (see wait_until)
 
 
 @dataclass(frozen=True)
@@ -187,23 +188,27 @@ class Prefetch:
 
 
 def wait_until(deadline_ns: int, stop: threading.Event) -> bool:
-    """Block until monotonic time ``deadline_ns``; False if ``stop`` was set first."""
-    while True:
-        left = (deadline_ns - time.monotonic_ns()) / _NS
-        if left <= 0:
-            return not stop.is_set()
-        if left > _SPIN_S:
-            if stop.wait(left - _SPIN_S * 0.5):
-                return False
-        else:
-            time.sleep(left)
+    """Block until monotonic time ``deadline_ns``; False if ``stop`` was set first.
+
+    Sleeps (``Event.wait``, interruptible) until :data:`SPIN_S` before the
+    deadline, then spins: a thread woken from sleep is late by the scheduler's
+    wake-up latency (0.05-0.2 ms idle, ms under load, measured here), a spinning
+    one is on the CPU already. At 1 kHz the spin costs about 10 % of a core.
+    """
+    left = (deadline_ns - time.monotonic_ns()) / _NS
+    if left > SPIN_S and stop.wait(left - SPIN_S):
+        return False
+    while time.monotonic_ns() < deadline_ns:
+        pass
+    return not stop.is_set()
 
 
 def lateness_summary(late_ns: Sequence[int]) -> str:
     if not len(late_ns):
         return "no message published"
     a = np.asarray(late_ns, dtype=float) / 1e6
-    return f"lateness p50 {np.percentile(a, 50):.3f} ms, p99 {np.percentile(a, 99):.3f} ms, max {a.max():.3f} ms"
+    return (f"lateness p50 {np.percentile(a, 50):.3f} ms, p99 {np.percentile(a, 99):.3f} ms, "
+            f"max {a.max():.3f} ms (message {int(np.argmax(a)) + 1} of {a.size})")
 
 
 # --------------------------------------------------------------------- node
@@ -291,6 +296,10 @@ def make_player_node(opts: PlayOptions, topics: dict[str, TopicInfo]) -> Any:
                     return
 
         def _play(self) -> None:
+            # A full collection walks every object of rclpy & co. (~20 ms here, measured
+            # mid-playback); frozen objects are skipped, so collections stay sub-ms.
+            gc.collect()
+            gc.freeze()
             o = self.opts
             wanted = set(self.pubs)
             cache: list[tuple[str, int, bytes]] | None = None

@@ -4,7 +4,9 @@ kinematics to joint references q_d, q̇_d, q̈_d on /dar/reference.
 lockstep: on each /clock tick t the planner publishes the point of the next
 step, t + dt (and, on the first tick, that of t too), so the reference is
 waiting at the controller before the plant's next state: the planner is off
-the loop's critical path (plant -> controller -> fault injector -> plant). realtime: a wall-clock timer at ``rate_hz``, the path
+the loop's critical path (plant -> controller -> fault injector -> plant).
+realtime: a wall-clock timer at ``rate_hz``; the path's t = 0 is the first
+torque command (the loop is closed), before that the start point is held. realtime: a wall-clock timer at ``rate_hz``, the path
 starting at the first tick. After the path ends the last point is held.
 """
 from __future__ import annotations
@@ -12,6 +14,7 @@ from __future__ import annotations
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
 
 from dar_control.params import RobotParams
 from dar_control.recording import layout as L
@@ -44,6 +47,7 @@ class PlannerNode(Node):
             # reliable (not the TimeSource profile): a lost tick would stall lockstep
             self.create_subscription(Clock, L.CLOCK, self.on_clock, STATE_QOS)
         else:
+            self.create_subscription(Float64MultiArray, L.EFFORT_COMMAND, self.on_first_command, STATE_QOS)
             self.create_timer(1.0 / self.p["rate_hz"], self.on_timer)
         self.get_logger().info(f"path of {self.traj.duration:.2f} s, arc {self.traj.end_angle_deg:.1f} deg end angle, "
                                f"mode = {self.p['mode']}")
@@ -60,11 +64,14 @@ class PlannerNode(Node):
         self.publish_at(nxt, nxt * 1e-9)
         self.last_ns = ns
 
+    def on_first_command(self, msg: Float64MultiArray) -> None:
+        if self.t0_ns is None:
+            self.t0_ns = self.get_clock().now().nanoseconds
+            self.get_logger().info("loop closed: the path starts")
+
     def on_timer(self) -> None:
         ns = self.get_clock().now().nanoseconds
-        if self.t0_ns is None:
-            self.t0_ns = ns
-        self.publish_at(ns, (ns - self.t0_ns) * 1e-9)
+        self.publish_at(ns, 0.0 if self.t0_ns is None else max(0.0, (ns - self.t0_ns) * 1e-9))
 
 
 def main(args=None) -> int:

@@ -20,6 +20,7 @@ EFFORT_APPLIED = "/dar/effort_applied"       # std_msgs/Float64MultiArray (4): t
 CONTROLLER_STATE = "/dar/controller_state"   # std_msgs/Float64MultiArray (6 x 4): CONTROLLER_FIELDS
 FAULT = "/dar/fault"                         # std_msgs/Float64MultiArray (3 x 4): FAULT_FIELDS
 CLOCK = "/clock"                             # rosgraph_msgs/Clock (lockstep: published by the plant)
+BRIDGE_STATUS = "/dar/bridge_status"         # std_msgs/Float64MultiArray: myRIO link diagnostics (hardware only)
 
 JOINT_STATE_TYPE = "sensor_msgs/msg/JointState"
 FLOAT_ARRAY_TYPE = "std_msgs/msg/Float64MultiArray"
@@ -39,6 +40,7 @@ TOPIC_TYPES = {
     CONTROLLER_STATE: FLOAT_ARRAY_TYPE,
     FAULT: FLOAT_ARRAY_TYPE,
     CLOCK: CLOCK_TYPE,
+    BRIDGE_STATUS: FLOAT_ARRAY_TYPE,
 }
 
 JOINT_DIM = ("joint", JOINT_NAMES)

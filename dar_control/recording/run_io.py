@@ -357,11 +357,11 @@ def load_run(path: str | os.PathLike[str]) -> RunData:
         rows = _rows_of(fa, layout.FAULT_FIELDS, names)
         fields["fault"] = _place(shape, _match_nearest(stamp, _stamp_row_ns(rows), tol), rows["added"])
 
-    if config.get("mode") == "realtime":
-        # wall-clock stamps: the run's time origin is its first joint state (the
-        # planner and the fault injector count from their first tick too)
-        t = t - t[0]
     keep = np.all([np.isfinite(fields[k]).all(axis=1) for k in ("q", "q_ref", "torque_cmd")], axis=0)
+    if config.get("mode") == "realtime" and keep.any():
+        # wall-clock stamps: t = 0 is the first commanded sample (the planner and
+        # the fault injector count from the first command too)
+        t = t - t[keep][0]
     if not keep.all():
         warnings.warn(f"{path}: {int(np.count_nonzero(~keep))} of {len(keep)} joint-state samples have no "
                       f"matching reference or torque command (or non-finite values) and were dropped",

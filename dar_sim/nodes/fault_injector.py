@@ -5,7 +5,8 @@ incipient or abrupt through the evolution rate).
 
 Subscribes /dar/effort_command and /dar/joint_states, publishes
 /dar/effort_applied and /dar/fault (what it injects). Fault time is the
-joint-state stamp relative to the first one. ``enabled`` (runtime) switches
+joint-state stamp relative to the first one (realtime: to the one the
+first command answers). ``enabled`` (runtime) switches
 every fault off and on; ``faults`` (runtime) loads another fault set.
 
 Pairing: a command answers one joint state. In lockstep each command is
@@ -80,7 +81,7 @@ class FaultInjectorNode(Node):
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
             return
-        if self.t0_ns is None:
+        if self.t0_ns is None and self.lockstep:
             self.t0_ns = s.stamp_ns
         if not self.lockstep:
             self.states.clear()
@@ -100,6 +101,8 @@ class FaultInjectorNode(Node):
         while self.commands and self.states:
             tau = self.commands.popleft()
             s = self.states.popleft() if self.lockstep else self.states[-1]
+            if self.t0_ns is None:      # realtime: fault time counts from the first command
+                self.t0_ns = s.stamp_ns
             t = (s.stamp_ns - self.t0_ns) * 1e-9
             applied, added = self.injector.apply(t, s.position, s.velocity, tau)
             self.applied_pub.publish(self.applied_msg.make(applied))

@@ -7,8 +7,9 @@ lockstep: once the controller, fault injector and planner are matched, the
 plant publishes the state at t = 0 and then advances exactly one step of
 ``dt`` per command received, publishing /clock and the new state; after
 ``duration_s`` it stops (exit code 0). realtime: a wall-clock timer at
-``rate_hz`` advances the plant by the elapsed time with the latest command;
-a command older than ``stale_timeout_s`` is replaced by zero torque.
+``rate_hz`` advances the plant by the elapsed time with the latest command,
+from the first command on (before it the arms are held still, as by brakes);
+a command older than ``stale_timeout_s`` is then replaced by zero torque.
 """
 from __future__ import annotations
 
@@ -114,7 +115,7 @@ class PlantNode(Node):
 
     def on_timer(self) -> None:
         now = time.monotonic()
-        if self.t_wall is None:
+        if self.t_wall is None or self.cmd_fresh.age_s() == float("inf"):   # braked until the first command
             self.t_wall = now
             self.publish_state()
             return

@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import gc
 import signal
-import threading
+import subprocess
+import sys
 import time
 
 import numpy as np
@@ -94,29 +95,23 @@ def _wait_for(got, n, timeout=10.0):
     wait_until(lambda: len(got) >= n, timeout, f"{n} messages (got {len(got)})")
 
 
-class WakeupJitter:
-    """The machine's own scheduling noise while the test runs: a thread that sleeps
-    to 1 ms deadlines and records how late it wakes (no spinning)."""
+JITTER = """
+import sys, time
+import numpy as np
+late, t0, k = [], time.monotonic_ns(), 0
+while time.monotonic_ns() - t0 < float(sys.argv[1]) * 1e9:
+    k += 1
+    d = t0 + k * 1_000_000
+    time.sleep(max(0.0, (d - time.monotonic_ns()) / 1e9))
+    late.append(time.monotonic_ns() - d)
+print(np.percentile(late, 99) / 1e6)
+"""
 
-    def __init__(self):
-        self.late: list[int] = []
-        self._stop = threading.Event()
-        self._t = threading.Thread(target=self._run, daemon=True)
-        self._t.start()
 
-    def _run(self):
-        t0 = time.monotonic_ns()
-        k = 0
-        while not self._stop.is_set():
-            k += 1
-            d = t0 + k * 1_000_000
-            self._stop.wait(max(0.0, (d - time.monotonic_ns()) / NS))
-            self.late.append(time.monotonic_ns() - d)
-
-    def p99_ms(self) -> float:
-        self._stop.set()
-        self._t.join(2.0)
-        return float(np.percentile(self.late, 99)) / 1e6
+def wakeup_jitter(seconds: float) -> subprocess.Popen:
+    """The machine's own scheduling noise meanwhile: a separate process sleeping to 1 ms
+    deadlines (no spinning) prints its p99 wake-up latency [ms] when done."""
+    return subprocess.Popen([sys.executable, "-c", JITTER, str(seconds)], stdout=subprocess.PIPE, text=True)
 
 
 @pytest.mark.ros
@@ -129,7 +124,7 @@ def test_every_message_in_order_with_the_recorded_spacing(ros_env, bag):
     probe = ros_env.probe()
     got = _timed_subscription(probe, JS, JointState)
     rec = recorded(bag, JS)
-    jitter = WakeupJitter()
+    jitter = wakeup_jitter(5.0)
     gc.collect()
     gc.freeze()          # a full collection of this process (pytest, rclpy) stalls the probe ~20 ms
     try:
@@ -137,7 +132,7 @@ def test_every_message_in_order_with_the_recorded_spacing(ros_env, bag):
         _wait_for(got, len(rec))
     finally:
         gc.unfreeze()
-    machine = jitter.p99_ms()
+    machine = float(jitter.communicate(timeout=30)[0])
     assert [d for _, d in got] == [d for _, d in rec]          # every message, same bytes, in order
     arrival = np.diff([t for t, _ in got])
     spacing = np.diff([log for log, _ in rec])

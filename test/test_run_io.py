@@ -27,7 +27,7 @@ from dar_sim.scenario import RunOptions, build_scenario
 REPO = Path(__file__).resolve().parents[1]
 FLOAT_FIELDS = ("t", "q", "q_ref", "torque_cmd", "qdot", "qdot_ref", "qddot_ref", "torque_applied", "fault",
                 "U_hat", "s", "saturated")
-ALL_TOPICS = sorted(layout.TOPIC_TYPES)
+ALL_TOPICS = sorted(t for t in layout.TOPIC_TYPES if t != layout.BRIDGE_STATUS)   # hardware only
 
 
 @pytest.fixture(scope="module")

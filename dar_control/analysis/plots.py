@@ -50,7 +50,7 @@ PHASE_LABELS = {"phase1": "phase 1", "grasp": "grasp", "phase2": "phase 2", "hol
 REF_STYLE = dict(color="black", linestyle="--", linewidth=1.2)
 DPI = 120
 
-#: file name -> (function, paper figure numbers) in the order of the report.
+#: File stems written by :func:`save_all`, in the order of the report.
 FIGURES = ("rotation_q1", "rotation_q2", "rotation_q3", "rotation_q4", "tracking_errors",
            "control_torques", "uncertainty", "object_path", "sliding_variables")
 
@@ -274,10 +274,26 @@ def uncertainty(runs: Runs) -> Figure:
 def sliding_variables(runs: Runs) -> Figure:
     """The sliding variables s_i of the controller (eq. 19/33), per joint."""
     none = all(r.s is None for _, r in runs)
-    return _per_joint(runs, "Sliding variables $s_i$" + (": not recorded in these runs" if none else ""),
-                      "$s_{i}$ (rad s$^{1-\\alpha}$)",
-                      lambda run, j, label, c: [] if run.s is None else
-                      [(run.s[:, j], dict(color=c, linewidth=1.1), label)])
+    gains = _first(runs).meta.get("gains")
+    eps = gains.get("epsilon") if isinstance(gains, Mapping) else None
+
+    def series(run: RunData, j: int, label: str, c: Any):
+        return [] if run.s is None else [(run.s[:, j], dict(color=c, linewidth=1.1), label)]
+    fig = _per_joint(runs, "Sliding variables $s_i$" + (": not recorded in these runs" if none else ""),
+                     "$s_{i}$ (rad s$^{1-\\alpha}$)", series,
+                     proxies=[(dict(color="0.4", linewidth=0.8, linestyle="--"),
+                               f"boundary layer $\\pm\\varepsilon$ = ±{eps:g} (drawn where |s| comes near)")]
+                     if isinstance(eps, (int, float)) else ())
+    if isinstance(eps, (int, float)) and not none:
+        for j, ax in enumerate(fig.axes[:len(_first(runs).joint_names)]):
+            peak = max(float(np.nanmax(np.abs(r.s[:, j]))) for _, r in runs if r.s is not None)
+            if peak >= 0.5 * eps:          # else the lines would squash the curves
+                lim = ax.get_ylim()
+                for sgn in (1, -1):
+                    ax.axhline(sgn * eps, color="0.4", linewidth=0.8, linestyle="--")
+                ax.set_ylim(min(lim[0], -1.1 * eps) if lim[0] < -0.5 * eps else lim[0],
+                            max(lim[1], 1.1 * eps) if lim[1] > 0.5 * eps else lim[1])
+    return fig
 
 
 # ---------------------------------------------------------------- workspace

@@ -36,7 +36,7 @@ from dar_control.errors import BagError, DarError
 
 from .metrics import run_metrics
 from .run import RunData
-from .table import PAPER_DEFAULT, format_comparison
+from .table import format_comparison
 
 SCHEMA = "dar_aifo.analysis/1"
 OUTPUTS = ("metrics.json", "metrics.md", "metrics.csv", "report.md")
@@ -249,11 +249,12 @@ def _report_md(rep: Report, tables: str, title: str | None, command: str | None)
     lines = [f"# {title or 'Run analysis'}", ""]
     if command:
         lines += ["```", command, "```", ""]
-    lines += ["| run | source | controller | alpha | faults | duration (s) | samples |", "|---|---|---|---|---|---:|---:|"]
+    lines += ["| run | source | controller | alpha | faults | duration (s) | samples |",
+              "|---|---|---|---|---|---:|---:|"]
     for r, e in zip(rep.runs, rep.metrics):
         c = r.run.meta
-        lines.append(f"| {r.label} | {r.source or '(in memory)'} | {c.get('controller', '-')} | {c.get('alpha', '-')} | "
-                     f"{c.get('fault_spec', '-')} | {e['duration_s']:.3f} | {e['n_samples']} |")
+        lines.append(f"| {r.label} | {r.source or '(in memory)'} | {c.get('controller', '-')} | "
+                     f"{c.get('alpha', '-')} | {c.get('fault_spec', '-')} | {e['duration_s']:.3f} | {e['n_samples']} |")
     lines.append("")
     if rep.warnings:
         lines += ["## Warnings", ""] + [f"- {w}" for w in rep.warnings] + [""]
@@ -286,4 +287,4 @@ def analyze_bags(bags: Sequence[str | os.PathLike[str]], out_dir: str | os.PathL
 
 __all__ = ["SCHEMA", "OUTPUTS", "LoadedRun", "Report", "ReportError", "analyze_bags", "auto_labels",
            "describe_config", "extra_table", "load_bag", "load_runs", "metrics_entry", "metrics_tables",
-           "write_report", "PAPER_DEFAULT"]
+           "write_report"]

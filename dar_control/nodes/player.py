@@ -376,10 +376,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("bag", help="bag directory or .mcap file")
     p.add_argument("--rate", type=float, default=1.0, help="playback speed factor (default: %(default)s)")
     p.add_argument("--loop", action="store_true", help="start again at the end")
-    p.add_argument("--clock", action="store_true", help="publish /clock from the bag time (replaces a recorded /clock)")
+    p.add_argument("--clock", action="store_true",
+                   help="publish /clock from the bag time (replaces a recorded /clock)")
     p.add_argument("--topics", nargs="+", default=None, metavar="TOPIC", help="only these topics")
-    p.add_argument("--start", type=float, default=None, metavar="S", help="bag time to start at [s from the first message]")
-    p.add_argument("--end", type=float, default=None, metavar="S", help="bag time to stop at [s from the first message]")
+    p.add_argument("--start", type=float, default=None, metavar="S",
+                   help="bag time to start at [s from the first message]")
+    p.add_argument("--end", type=float, default=None, metavar="S",
+                   help="bag time to stop at [s from the first message]")
     p.add_argument("--wait-for-subscribers", type=int, default=0, metavar="N",
                    help="before playing, wait until N subscriptions (summed over the played topics) "
                         "have matched, at most --wait-timeout")

@@ -326,7 +326,12 @@ def load_run(path: str | os.PathLike[str]) -> RunData:
     tol = period // 4
     log_window = max(1, int(np.median(np.diff(log)))) // 2
 
-    pairs = _match_nearest(stamp, ref.stamp, tol)
+    if config.get("mode") == "realtime":
+        # the planner's timer stamps its own points: take the one received last
+        # before each joint state (what the controller used)
+        pairs = _match_preceding(log, ref.log_time, int(np.median(np.diff(log))) * 50)
+    else:
+        pairs = _match_nearest(stamp, ref.stamp, tol)
     fields["q_ref"] = _place(shape, pairs, _joint_cols(ref, "position", names))
     for key, field in (("qdot_ref", "velocity"), ("qddot_ref", "effort")):
         v = _joint_cols(ref, field, names)

@@ -119,7 +119,11 @@ class PlantNode(Node):
             self.t_wall = now
             self.publish_state()
             return
-        dt = min(max(now - self.t_wall, 0.5 / self.p["rate_hz"]), 2.0 / self.p["rate_hz"])
+        # the elapsed wall time, so plant time keeps pace with the stamps the
+        # controller and planner see; capped after a VM stall (docs/topics.md)
+        dt = min(now - self.t_wall, 0.05)
+        if dt <= 0.0:
+            return
         self.t_wall = now
         tau = self.tau if self.cmd_fresh.fresh else np.zeros(N_JOINTS)
         self.plant.step(tau, dt)

@@ -257,16 +257,9 @@ def actuator_from_params(flat: Mapping[str, Any]) -> Actuator:
 def load_hardware_yaml(path: Any = None, node: str = NODE_NAME) -> dict[str, Any]:
     """Flat ``{dotted name: value}`` of ``node``'s ``ros__parameters`` in a
     ROS parameter file (default: the packaged config/hardware.yaml)."""
-    import yaml  # local: a dependency of the package, not of the codec
-    from ..params import config_dir
+    from ..params import config_dir, load_yaml
     p = config_dir() / "hardware.yaml" if path is None else path
-    try:
-        with open(p, encoding="utf-8") as fh:
-            data = yaml.safe_load(fh)
-    except OSError as exc:
-        raise ConfigError(f"cannot read hardware file {p}: {exc.strerror}") from None
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"hardware file {p} is not valid YAML: {exc}") from None
+    data = load_yaml(p)
     try:
         params = data[node]["ros__parameters"]
     except (KeyError, TypeError):

@@ -54,6 +54,9 @@ setup(
             "recorder = dar_control.nodes.recorder:main",
             "myrio_bridge = dar_control.hardware.bridge_node:main",
             "dar-myrio-emulator = dar_sim.myrio_emulator:main",
+            "dar-analyze = dar_control.analysis.cli:main",
+            "dar-play = dar_control.nodes.player:main",
+            "player = dar_control.nodes.player:main",
         ],
     },
 )

@@ -47,6 +47,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--encoder", action="store_true",
                    help="measure through 4096-count encoders with the rig's low-pass filter")
     p.add_argument("--metrics-json", default=None, metavar="PATH", help="write the metrics as JSON")
+    p.add_argument("--sweep", default=None, metavar="PARAM=V1,V2,...",
+                   help="run one session per value (alpha, controller, faults, kappa, ...) and write the "
+                        "comparison report (plots, Table-V style tables) under --record (default runs/sweep-<time>)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p
 
@@ -64,6 +67,8 @@ def main(argv: list[str] | None = None) -> int:
     from dar_control.analysis.table import format_text
 
     opts = options_from_args(a)
+    if a.sweep:
+        return _sweep(a, opts)
     try:
         scn = build_scenario(opts)
         if a.mode == "offline":
@@ -104,6 +109,22 @@ def main(argv: list[str] | None = None) -> int:
         Path(a.metrics_json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.metrics_json).write_text(json.dumps(metrics, indent=2, allow_nan=False))
         print(f"metrics written to {a.metrics_json}")
+    return 0
+
+
+def _sweep(a: argparse.Namespace, opts: RunOptions) -> int:
+    import time
+
+    from .sweep import parse_sweep, run_sweep
+
+    try:
+        param, values = parse_sweep(a.sweep)
+        out = Path(a.record or f"runs/sweep-{time.strftime('%Y%m%d-%H%M%S')}")
+        res = run_sweep(param, values, base=opts, out_dir=out, mode=a.mode, plant=a.plant)
+    except DarError as exc:
+        print(f"dar-sim: error: {exc}", file=sys.stderr)
+        return 2
+    print(f"{len(res.bags)} runs; report: {res.report.files.get('report.md', out / 'report')}")
     return 0
 
 

@@ -132,7 +132,10 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
     plan = {**common, **st}
     if options.arc_angle_deg is not None:
         plan["arc_angle_deg"] = options.arc_angle_deg
-    nodes = [("recorder", [_exe("recorder"), *_ros_args({**st, "output": str(record_dir),
+    from dar_control.recording import layout
+
+    topics = list(layout.RUN_TOPICS) + ([layout.BRIDGE_STATUS] if plant == "myrio-emulator" else [])
+    nodes = [("recorder", [_exe("recorder"), *_ros_args({**st, "output": str(record_dir), "topics": topics,
                                                           "config_json": json.dumps(config)})])]
     if plant == "sim":
         nodes.append(("plant", [_exe("plant"), *_ros_args({**common, "duration_s": options.duration or 0.0,

@@ -141,7 +141,7 @@ def _simulate(options: RunOptions, bag: str, overwrite: bool) -> tuple[str, np.n
     from .offline import run_offline
 
     res = run_offline(build_scenario(options))
-    write_run(res.run, bag, config=res.run.meta, overwrite=overwrite)
+    write_run(res.run, bag, config=res.run.meta | {"mode": "offline"}, overwrite=overwrite)   # as dar-sim --record
     return bag, None if res.run.U_true is None else np.asarray(res.run.U_true), res.wall_time_s
 
 
@@ -151,8 +151,8 @@ def _pool(workers: int) -> ProcessPoolExecutor:
 
 
 def run_sweep(param: str, values: Sequence[Any], *, base: RunOptions | None = None, out_dir: str | Path,
-              workers: int = 2, mode: str = "offline", overwrite: bool = False, progress: bool = True,
-              paper: bool | str = True, command: str | None = None) -> SweepResult:
+              workers: int = 2, mode: str = "offline", plant: str = "sim", overwrite: bool = False,
+              progress: bool = True, paper: bool | str = True, command: str | None = None) -> SweepResult:
     """Run ``base`` with ``param`` set to each of ``values``; record each run; write the report.
 
     ``values`` may be strings (converted and checked like :func:`parse_sweep`)
@@ -201,7 +201,7 @@ def run_sweep(param: str, values: Sequence[Any], *, base: RunOptions | None = No
             for opt, b in zip(options, bags):
                 if b.exists() and overwrite:
                     raise SweepError(f"{b} exists; a session does not overwrite a recording, remove it first")
-                run_session(opt, mode, b, progress=False)
+                run_session(opt, mode, b, plant=plant, progress=False)
                 if bar is not None:
                     bar.update(1)
     finally:
@@ -231,11 +231,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="python -m dar_sim.sweep", formatter_class=argparse.RawDescriptionHelpFormatter,
         description=__doc__, epilog="Every other option is a dar-sim option and sets the base run "
-                                    "(e.g. --controller, --faults, --duration, --params).")
+                                    "(e.g. --controller, --faults, --duration, --params); --mode and "
+                                    "--plant too, but the mode defaults to offline here.")
     p.add_argument("sweep", metavar="PARAM=V1,V2,...", help=f"the parameter and its values; params {sorted(PARAMS)}")
     p.add_argument("--out", required=True, metavar="DIR", help="output directory (must not exist)")
     p.add_argument("--workers", type=int, default=2, help="parallel offline runs (default: %(default)s)")
-    p.add_argument("--sweep-mode", choices=MODES, default="offline", help="offline (default) or a ROS session mode")
     p.add_argument("--overwrite", action="store_true", help="write into an existing --out")
     p.add_argument("--no-paper", action="store_true", help="leave the paper's Table V out of the tables")
     return p
@@ -248,13 +248,21 @@ def main(argv: list[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     a, rest = build_parser().parse_known_args(argv)
     try:
-        base = options_from_args(sim_parser().parse_args(rest))
+        sim = sim_parser().parse_args(rest)
     except SystemExit as exc:
         return int(exc.code or 0)
+    given = {x.split("=")[0] for x in rest if x.startswith("--")}
+    refused = sorted(given & {"--record", "--metrics-json"})
+    if refused:
+        print(f"sweep: error: {refused} do not apply: every run is recorded into --out/bags, its metrics "
+              "into --out/report", file=sys.stderr)
+        return 2
+    mode = sim.mode if "--mode" in given else "offline"
     try:
         param, values = parse_sweep(a.sweep)
-        res = run_sweep(param, values, base=base, out_dir=a.out, workers=a.workers, mode=a.sweep_mode,
-                        overwrite=a.overwrite, progress=sys.stderr.isatty(), paper=not a.no_paper,
+        res = run_sweep(param, values, base=options_from_args(sim), out_dir=a.out, workers=a.workers,
+                        mode=mode, plant=sim.plant, overwrite=a.overwrite, progress=sys.stderr.isatty(),
+                        paper=not a.no_paper,
                         command="python -m dar_sim.sweep " + " ".join(shlex.quote(x) for x in argv))
     except (DarError, OSError) as exc:
         print(f"sweep: error: {exc}", file=sys.stderr)

@@ -19,7 +19,7 @@ pytestmark = [pytest.mark.ros, pytest.mark.timeout(120)]
 
 MODULE = "dar_control.nodes.recorder"
 PROBED = (layout.JOINT_STATES, layout.EFFORT_COMMAND, layout.CONTROLLER_STATE, layout.CLOCK)
-ALL = tuple(layout.TOPIC_TYPES)
+ALL = tuple(layout.RUN_TOPICS)
 
 
 @pytest.fixture(scope="module")

@@ -81,7 +81,7 @@ MSG_CLASSES = {layout.JOINT_STATE_TYPE: JointState, layout.FLOAT_ARRAY_TYPE: Flo
 #: QoS the nodes publish with (nodes/common.py; the bench publisher uses them)
 PUB_QOS = {layout.REFERENCE: STATE_QOS, layout.JOINT_STATES: STATE_QOS, layout.EFFORT_COMMAND: COMMAND_QOS,
            layout.EFFORT_APPLIED: COMMAND_QOS, layout.CONTROLLER_STATE: STATE_QOS, layout.FAULT: STATE_QOS,
-           layout.CLOCK: CLOCK_PUB_QOS}
+           layout.CLOCK: CLOCK_PUB_QOS, layout.BRIDGE_STATUS: STATE_QOS}
 
 SPECS = [
     ParamSpec("output", "", "bag directory to create (required); refused if it exists unless overwrite",
@@ -89,7 +89,7 @@ SPECS = [
     ParamSpec("overwrite", False, "replace an existing bag directory at output", read_only=True),
     ParamSpec("config_json", "", "the run configuration, a JSON object stored in the bag ('' = {}); "
               "pass it YAML-quoted: config_json:='{...}'", read_only=True),
-    ParamSpec("topics", list(layout.TOPIC_TYPES), "topics to record (any of the layout's topics)",
+    ParamSpec("topics", list(layout.RUN_TOPICS), "topics to record (any of the layout's topics)",
               type="string_array", read_only=True),
     ParamSpec("flush_period_s", 1.0, "write the open chunk this often [s] (0 = only when it is full); "
               "bounds in time what a SIGKILL loses", range=(0.0, 3600.0), read_only=True),
@@ -239,7 +239,7 @@ def pump_main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(prog="recorder-pump")
     ap.add_argument("--count", type=int, required=True)
     ap.add_argument("--rate", type=float, default=1000.0)
-    ap.add_argument("--topics", default=",".join(layout.TOPIC_TYPES))
+    ap.add_argument("--topics", default=",".join(layout.RUN_TOPICS))
     ap.add_argument("--subscribers", type=int, default=1)
     ap.add_argument("--timeout", type=float, default=30.0)
     ap.add_argument("--go-file", default=None)
@@ -303,7 +303,7 @@ def pump_argv(count: int, rate_hz: float = 1000.0, topics: Sequence[str] | None 
               subscribers: int = 1, go_file: str | os.PathLike[str] | None = None) -> list[str]:
     """Command line of the bench publisher (:func:`pump_main`)."""
     argv = [sys.executable, "-c", _PUMP, "--count", str(count), "--rate", str(rate_hz),
-            "--topics", ",".join(topics or layout.TOPIC_TYPES), "--subscribers", str(subscribers)]
+            "--topics", ",".join(topics or layout.RUN_TOPICS), "--subscribers", str(subscribers)]
     return argv + (["--go-file", str(go_file)] if go_file else [])
 
 
@@ -355,7 +355,7 @@ def record_bench_report(seconds: float = 5.0, *, rate_hz: float = 1000.0, topics
     from dar_control.nodes.common import DomainLease, ros_env_vars
     from dar_control.recording import read_topic_arrays
 
-    topics = list(topics or layout.TOPIC_TYPES)
+    topics = list(topics or layout.RUN_TOPICS)
     count = max(1, int(round(seconds * rate_hz)))
     with DomainLease() as lease, tempfile.TemporaryDirectory(dir=directory) as tmp:
         env = ros_env_vars(lease.domain_id) | {"PYTHONUNBUFFERED": "1", "ROS_LOG_DIR": tmp}

@@ -43,6 +43,9 @@ TOPIC_TYPES = {
     BRIDGE_STATUS: FLOAT_ARRAY_TYPE,
 }
 
+#: the topics of every run (simulation and hardware); the hardware adds BRIDGE_STATUS
+RUN_TOPICS = tuple(t for t in TOPIC_TYPES if t != BRIDGE_STATUS)
+
 JOINT_DIM = ("joint", JOINT_NAMES)
 
 

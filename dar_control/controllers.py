@@ -232,7 +232,11 @@ class AifoFtsmc:
         dt = self.config.dt if dt is None else float(dt)
         if not dt >= 0.0 or dt == math.inf:
             raise DomainError(f"dt = {dt!r} is out of range; allowed [0, inf) s")
-        if not (_ok(q) and _ok(qdot) and _ok(q_d) and _ok(qdot_d) and _ok(qddot_d)):
+        nd = np.ndarray
+        if not (type(q) is nd and type(qdot) is nd and type(q_d) is nd and type(qdot_d) is nd
+                and type(qddot_d) is nd and q.shape == qdot.shape == q_d.shape == qdot_d.shape
+                == qddot_d.shape == _SHAPE and q.dtype == qdot.dtype == q_d.dtype == qdot_d.dtype
+                == qddot_d.dtype == _F8):
             q, qdot, q_d, qdot_d, qddot_d = (v.finite_array(name, x, (N_JOINTS,)) for name, x in
                                              zip(_ARG_NAMES, (q, qdot, q_d, qdot_d, qddot_d)))
         if dt == 0.0 and not self._first:
@@ -258,8 +262,8 @@ class AifoFtsmc:
         return self._tau
 
 
-def _ok(x) -> bool:
-    return type(x) is np.ndarray and x.shape == (N_JOINTS,) and x.dtype == np.float64
+_SHAPE = (N_JOINTS,)
+_F8 = np.dtype(np.float64)
 
 
 @numba.njit(cache=True)

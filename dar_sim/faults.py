@@ -129,7 +129,9 @@ class FaultInjector:
         The returned arrays belong to the injector and are overwritten by the
         next call.
         """
-        if not (_ok(q) and _ok(qdot) and _ok(torque)):
+        nd = np.ndarray
+        if not (type(q) is nd and type(qdot) is nd and type(torque) is nd
+                and q.shape == qdot.shape == torque.shape == _SHAPE and q.dtype == qdot.dtype == torque.dtype == _F8):
             q, qdot, torque = (v.finite_array(n, x, (N_JOINTS,)) for n, x in
                                (("q", q), ("qdot", qdot), ("torque", torque)))
         if not self.enabled or t < self._first_onset:
@@ -140,8 +142,8 @@ class FaultInjector:
         return self._applied, self._added
 
 
-def _ok(x) -> bool:
-    return type(x) is np.ndarray and x.shape == (N_JOINTS,) and x.dtype == np.float64
+_SHAPE = (N_JOINTS,)
+_F8 = np.dtype(np.float64)
 
 
 @numba.njit(cache=True)

@@ -55,9 +55,10 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
     warm_up(scn)
     bar = _progress(n, progress, scn.controller_config.name)
     t0 = time.perf_counter()
+    ideal = sensor.config.ideal
     for k in range(n):
         qt, vt = plant.q, plant.qdot
-        q, qdot = sensor.measure(qt, vt)
+        q, qdot = (qt, vt) if ideal else sensor.measure(qt, vt)
         q_rec[k] = q
         qd_rec[k] = qdot
         qtrue_rec[k] = qt

@@ -84,16 +84,10 @@ def _exe(name: str) -> str:
 
 
 def _ros_args(params: dict) -> list[str]:
+    """``--ros-args -p name:=value ...`` (values quoted as YAML, recorder.ros_param)."""
     from dar_control.nodes.recorder import ros_param
 
-    out = ["--ros-args"]
-    for k, val in params.items():
-        out += ["-p", ros_param(k, float(val) if isinstance(val, int) and not isinstance(val, bool)
-                                and k not in _INT_PARAMS else val)]
-    return out
-
-
-_INT_PARAMS = ("min_subscribers",)
+    return ["--ros-args", *[a for k, val in params.items() for a in ("-p", ros_param(k, val))]]
 
 
 def session_env(base: dict | None = None) -> tuple[dict, object | None]:

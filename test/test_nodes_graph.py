@@ -141,3 +141,34 @@ def test_bad_parameter_stops_start_up(ros_env, node, param, value):
     p = start(ros_env, node, **{param: value})
     assert p.wait(timeout=60.0) == 2
     assert param in p.output()
+
+
+def test_session_records_and_reports(ros_env, tmp_path):
+    """`dar-sim` (lockstep session): every node a process, the recording finalised,
+    metrics from the bag equal to the offline run's."""
+    import json
+    import subprocess
+
+    from dar_control.analysis.metrics import run_metrics
+    from dar_control.recording.run_io import load_run
+
+    bag, out = tmp_path / "bag", tmp_path / "m.json"
+    env = {k: v for k, v in ros_env.env.items() if k != "ROS_DOMAIN_ID"}   # the session leases its own
+    p = subprocess.run([console_script("dar-sim"), "--duration", "0.5", "--record", str(bag), "--metrics-json", str(out),
+                        "--no-progress"], env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    m = json.loads(out.read_text())
+    assert m["mode"] == "lockstep" and m["steps"] == 501
+    run = load_run(bag)
+    assert run_metrics(run)["peak_torque_nm"] == m["peak_torque_nm"]
+    off = run_offline(build_scenario(RunOptions(duration=0.5)))
+    assert np.abs(run.q[:500] - off.run.q).max() <= 1e-9
+
+
+def console_script(name):
+    import shutil
+    import sys
+    from pathlib import Path
+
+    here = Path(sys.executable).parent / name
+    return str(here) if here.exists() else shutil.which(name)

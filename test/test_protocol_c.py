@@ -6,7 +6,6 @@ import dataclasses
 import json
 import os
 import random
-import re
 import shutil
 import subprocess
 from pathlib import Path
@@ -21,18 +20,12 @@ from dar_control.hardware.protocol import (
 
 ROOT = Path(__file__).resolve().parents[1]
 CSRC = ROOT / "hardware" / "c"
-DOC = ROOT / "docs" / "myrio_protocol.md"
 CC = os.environ.get("CC", "gcc")
 CFLAGS = ["-std=c99", "-Wall", "-Wextra", "-Werror", "-pedantic", "-O2"]
 SOURCES = [CSRC / "dar_proto.c", CSRC / "dar_proto_cli.c"]
 
 
-def doc_table(marker: str) -> list[list[str]]:
-    text = DOC.read_text(encoding="utf-8")
-    m = re.search(rf"<!-- {re.escape(marker)} -->\n(.*?)\n<!-- /", text, re.S)
-    assert m, f"marker {marker!r} not found in {DOC}"
-    rows = [line for line in m.group(1).splitlines() if line.startswith("|")][2:]
-    return [[c.strip().strip("`") for c in r.strip().strip("|").split("|")] for r in rows]
+from test_protocol import doc_table  # noqa: E402  the test vectors, read from the doc in one place
 
 
 @pytest.fixture(scope="module")

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
@@ -18,6 +19,7 @@ from ros_harness import wait_until
 pytestmark = pytest.mark.ros
 
 NAMES = ("q1", "q2", "q3", "q4")
+DEEP_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 Q0 = np.array([0.0, 5 * math.pi / 6, math.pi, -5 * math.pi / 6])
 Z = np.zeros(4)
 
@@ -31,7 +33,8 @@ def test_lockstep_equals_offline(ros_env):
     """Joint positions of the ROS graph in lockstep equal the offline loop's to 1e-9 rad at every step."""
     duration = 0.3
     probe = ros_env.probe()
-    probe.subscribe(L.JOINT_STATES, JointState, STATE_QOS)
+    # a deep reader queue: the probe's Python executor may lag the plant by more than 10 samples
+    probe.subscribe(L.JOINT_STATES, JointState, DEEP_QOS)
     nodes = [start(ros_env, "plant", duration_s=duration, min_subscribers=3),
              start(ros_env, "fault_injector", use_sim_time="true"),
              start(ros_env, "controller", use_sim_time="true"),

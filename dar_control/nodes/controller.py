@@ -79,6 +79,9 @@ class ControllerNode(Node):
     def on_reference(self, msg: JointState) -> None:
         try:
             r = read_joint_state(msg, required=("position", "velocity", "effort"))
+            if r.stamp_ns in self.refs:      # a repeat (lockstep start handshake): nothing new
+                self.ref_fresh.mark()
+                return
             self.ref_stamps.check(r.stamp_ns)
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)

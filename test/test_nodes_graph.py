@@ -40,10 +40,23 @@ def test_lockstep_equals_offline(ros_env):
              start(ros_env, "controller", use_sim_time="true"),
              start(ros_env, "trajectory_planner", use_sim_time="true")]
     n = int(round(duration / 1e-3))
-    msgs = probe.wait_for_messages(L.JOINT_STATES, JointState, count=n + 1, timeout=240.0)
+
+    def stamp(m):
+        return m.header.stamp.sec * 10**9 + m.header.stamp.nanosec
+
+    def unique(msgs):                  # the start handshake repeats the state at t = 0
+        seen, out = set(), []
+        for m in msgs:
+            if stamp(m) not in seen:
+                seen.add(stamp(m))
+                out.append(m)
+        return out
+
+    wait_until(lambda: len(unique(probe.messages(L.JOINT_STATES))) >= n + 1, 240.0, f"{n + 1} joint states")
     assert nodes[0].wait(timeout=30.0) == 0                  # the plant stops itself at the end
+    msgs = unique(probe.messages(L.JOINT_STATES))
     q_ros = np.array([m.position for m in msgs[:n]])
-    stamps = np.array([m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in msgs[:n]])
+    stamps = np.array([stamp(m) for m in msgs[:n]])
     np.testing.assert_array_equal(stamps, np.arange(n) * 1_000_000)
     off = run_offline(build_scenario(RunOptions(duration=duration)))
     assert np.abs(q_ros - off.run.q).max() <= 1e-9

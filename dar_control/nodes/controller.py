@@ -96,6 +96,8 @@ class ControllerNode(Node):
     def on_state(self, msg: JointState) -> None:
         try:
             s = read_joint_state(msg)
+            if s.stamp_ns == self.last_stamp or (self.pending is not None and s.stamp_ns == self.pending.stamp_ns):
+                return                       # a repeat (lockstep start handshake): already handled
             self.state_stamps.check(s.stamp_ns)
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)

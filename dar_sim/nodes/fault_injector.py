@@ -52,6 +52,7 @@ class FaultInjectorNode(Node):
         self.states: deque = deque(maxlen=64)
         self.commands: deque = deque(maxlen=64)
         self.t0_ns = None
+        self.last_state_ns = None
         self.applied_msg, self.fault_msg = ArrayMessage(), ArrayMessage(L.FAULT_FIELDS)
         self.applied_pub = self.create_publisher(Float64MultiArray, L.EFFORT_APPLIED, COMMAND_QOS)
         self.fault_pub = self.create_publisher(Float64MultiArray, L.FAULT, STATE_QOS)
@@ -81,6 +82,9 @@ class FaultInjectorNode(Node):
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
             return
+        if s.stamp_ns == self.last_state_ns:
+            return                           # a repeat (lockstep start handshake)
+        self.last_state_ns = s.stamp_ns
         if self.t0_ns is None and self.lockstep:
             self.t0_ns = s.stamp_ns
         if not self.lockstep:

@@ -79,9 +79,10 @@ class PlantNode(Node):
 
     def try_start(self) -> None:
         """Lockstep t = 0: once the joint-state subscribers are matched, publish
-        the first state (reliable: it arrives); repeat /clock at t = 0 until the
-        first command comes back, since the planner's clock subscription may
-        match later than the others (a lost tick would stall the loop)."""
+        the first state and /clock; repeat both every 50 ms until the first
+        command comes back. A volatile reader that matches the plant after a
+        sample was sent never receives it (DDS discovery is not symmetric), and
+        a lost first state would stall the loop; the nodes ignore repeats."""
         if not self.started:
             ready = (self.state_pub.get_subscription_count() >= self.p["min_subscribers"]
                      and self.count_publishers(L.EFFORT_APPLIED) >= 1 and self.count_publishers(L.REFERENCE) >= 1)
@@ -90,8 +91,7 @@ class PlantNode(Node):
                 self.get_logger().info("graph ready: t = 0")
                 self.publish_state()
         elif self.k == 0:
-            self.clock_msg.clock.sec = self.clock_msg.clock.nanosec = 0
-            self.clock_pub.publish(self.clock_msg)
+            self.publish_state()         # again: a reader may match after the first one was sent
         else:
             self.start_timer.cancel()
 

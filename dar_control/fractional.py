@@ -315,6 +315,15 @@ class _SoeBank:
         self._tau = self.dt
         self._set(self._nominal)
 
+    def _prepare(self, dt: float | None, out: FloatArray | None) -> FloatArray:
+        """Set the factors for ``dt`` (None: keep) and return the output array."""
+        if dt is not None and dt != self._tau:
+            self._use_step(float(dt))
+        if out is None:
+            return np.empty(self.channels)
+        self._check_out(out)
+        return out
+
     def _use_step(self, dt: float) -> None:
         if dt != self._tau:
             _v.positive("dt", dt)
@@ -451,12 +460,7 @@ class CaputoBank(_SoeBank):
                                   f"{np.flatnonzero(self._high).tolist()} have order in (1, 2)")
             self._load("xdot", xdot, self._xd)
             np.copyto(v, self._xd, where=self._high)
-        if dt is not None and dt != self._tau:
-            self._use_step(float(dt))
-        if out is None:
-            out = np.empty(self.channels)
-        else:
-            self._check_out(out)
+        out = self._prepare(dt, out)
         self._v, self._prev = self._prev, v
         if not self._started:
             self._started = True
@@ -589,13 +593,7 @@ class FractionalIntegralBank(_SoeBank):
         :meth:`CaputoBank.step`; the state is unchanged when it raises.
         """
         self._load("x", x, self._v)
-        if dt is not None and dt != self._tau:
-            self._use_step(float(dt))
-        if out is None:
-            res = np.empty(self.channels)
-        else:
-            self._check_out(out)
-            res = out
+        res = self._prepare(dt, out)
         p = self._parity
         Y = self._Y
         if not self._started:

@@ -91,10 +91,20 @@ def test_controller_survives_malformed_input_and_goes_safe_when_stale(ros_env):
     assert node.alive()
     # a valid pair gives a command
     probe.clear(L.EFFORT_COMMAND)
-    ref = joint_state_msg(NAMES, 6_000_000, Q0, Z, Z)
-    probe.publish(L.REFERENCE, ref, STATE_QOS)
-    probe.publish(L.JOINT_STATES, _state(6_000_000), STATE_QOS)
-    cmds = probe.wait_for_messages(L.EFFORT_COMMAND, Float64MultiArray, count=1, timeout=30.0)
+    # a valid pair gives a command; realtime ticks on a state with a fresh reference
+    # already there, and the two topics' arrival order is not fixed: repeat the pair
+    stamp = [6_000_000]
+
+    def pair_answered():
+        if probe.messages(L.EFFORT_COMMAND):
+            return True
+        probe.publish(L.REFERENCE, joint_state_msg(NAMES, stamp[0], Q0, Z, Z), STATE_QOS)
+        probe.publish(L.JOINT_STATES, _state(stamp[0]), STATE_QOS)
+        stamp[0] += 1_000_000
+        return False
+
+    wait_until(pair_answered, 30.0, "a command for a valid state and reference", interval=0.05)
+    cmds = probe.messages(L.EFFORT_COMMAND)
     assert len(cmds[-1].data) == 4 and all(math.isfinite(x) for x in cmds[-1].data)
     # then silence: the watchdog sends zero torque and says so
     node.wait_for_output("sending zero torque", timeout=30.0)

@@ -52,8 +52,14 @@ def test_lockstep_equals_offline(ros_env):
                 out.append(m)
         return out
 
-    wait_until(lambda: len(unique(probe.messages(L.JOINT_STATES))) >= n + 1, 240.0, f"{n + 1} joint states")
-    assert nodes[0].wait(timeout=30.0) == 0                  # the plant stops itself at the end
+    # the plant stops itself after the last step; every state it sent must have arrived by then
+    wait_until(lambda: len(unique(probe.messages(L.JOINT_STATES))) >= n + 1 or not nodes[0].alive(), 240.0,
+               f"{n + 1} joint states or the plant's exit")
+    assert nodes[0].wait(timeout=30.0) == 0
+    try:
+        wait_until(lambda: len(unique(probe.messages(L.JOINT_STATES))) >= n + 1, 5.0, "the last joint states")
+    except TimeoutError:
+        pytest.fail(f"{len(unique(probe.messages(L.JOINT_STATES)))} of {n + 1} joint states reached the probe")
     msgs = unique(probe.messages(L.JOINT_STATES))
     q_ros = np.array([m.position for m in msgs[:n]])
     stamps = np.array([stamp(m) for m in msgs[:n]])

@@ -7,7 +7,8 @@ Topics and QoS
 --------------
 All topics are absolute names under ``/dar`` (DESIGN §5); they can still be
 remapped (``--ros-args -r /dar/effort_applied:=/dar/effort_command``).
-State and command topics are RELIABLE, keep-last 10, volatile:
+State and command topics are RELIABLE, volatile; readers keep the last 10
+(:data:`STATE_QOS`), writers the last 1000 (:data:`PUB_QOS`, 1 s at 1 kHz):
 
 - lockstep (DESIGN §6) advances the plant only when the command for the
   current state arrives; a lost sample stalls or desynchronises the loop, so
@@ -37,9 +38,16 @@ future completes from another thread, so :func:`spin_until_done` always
 passes one; ``spin_once(timeout_sec=1.0)`` works too. Guard conditions are
 not supported (``RuntimeError: Guard conditions not supported``).
 
-Keep-last 10 is not loss-free: in lockstep at most one sample is in flight,
-but a realtime reader more than 10 samples behind loses the oldest (the bare
-1 kHz loop lost 3-8 % of samples while the machine was loaded).
+Keep-last is not loss-free. A reliable writer drops its oldest sample once
+``depth`` samples wait for an acknowledgement, and a reader matched late (DDS
+discovery is not symmetric: the writer may see the reader well before the
+reader sees the writer) acknowledges nothing until it has matched. With the
+writers' former depth 10 a recorder or test probe lost samples of a lockstep
+run on a loaded CI machine; the writers now keep 1000. On the reader side, a
+realtime reader more than 10 samples behind still loses the oldest (the bare
+1 kHz loop lost 3-8 % of samples while the machine was loaded), which is what
+a controller wants: the freshest state, not a backlog. Every node also waits
+(bounded) for its last samples to be acknowledged before it exits.
 """
 from __future__ import annotations
 
@@ -87,6 +95,9 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = STATE_QOS
+PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
+                     reliability=ReliabilityPolicy.RELIABLE,
+                     durability=DurabilityPolicy.VOLATILE)
 CLOCK_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)
@@ -546,8 +557,9 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
     ``rclpy.init`` (without rclpy's signal handlers) → ``node_factory()`` (a
     node, or a list of nodes sharing one executor) → spin until SIGINT,
     SIGTERM or :func:`request_stop` → ``node.on_exit()`` where defined (the
-    zero-torque action; the context is still valid, so it may publish) and a
-    bounded wait for reliable publishers' acks → destroy nodes →
+    zero-torque action; the context is still valid, so it may publish) and,
+    for every node, a bounded wait for its reliable publishers' acks (the last
+    state of a finished run reaches the recorder) → destroy nodes →
     ``rclpy.try_shutdown()``.
 
     Exit codes: 0 after a signal or ``request_stop()``; 2 for a start-up error
@@ -591,13 +603,13 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
         _ACTIVE_STOP = None
         for node in nodes:
             on_exit = getattr(node, "on_exit", None)
-            if callable(on_exit):
-                try:
+            try:
+                if callable(on_exit):
                     on_exit()
-                    _flush_publishers(node, flush_timeout_s)
-                except Exception:
-                    traceback.print_exc()
-                    code = code or EXIT_ERROR
+                _flush_publishers(node, flush_timeout_s)
+            except Exception:
+                traceback.print_exc()
+                code = code or EXIT_ERROR
         if exe is not None:
             exe.shutdown()
         for node in nodes:

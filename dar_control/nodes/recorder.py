@@ -18,9 +18,9 @@ timestamp is not available.  The analysis aligns by header stamps and
 
 QoS.  Every topic, /clock included, is subscribed RELIABLE, volatile,
 keep-last ``queue_depth`` (1000).  Reliable matches the nodes' publishers
-(``STATE_QOS``/``COMMAND_QOS``, ``CLOCK_PUB_QOS`` for /clock, all reliable
-keep-last <= 10: :data:`PUB_QOS`); a BEST_EFFORT publisher cannot match and
-is not recorded.  The reader's depth is the recorder's own slack: with the
+(``common.PUB_QOS``, keep-last 1000, and ``CLOCK_PUB_QOS``, keep-last 1, for
+/clock: :data:`PUB_QOS`); a BEST_EFFORT publisher cannot match and is not
+recorded.  The reader's depth is the recorder's own slack: with the
 topics' depth 10 (10 ms at 1 kHz) the bench lost 0.6-14 % of 7 x 1 kHz on
 this shared 2-core machine (load 2.5-3), with 1000 nothing, also at 2 x 7 kHz
 (``record_bench_report``; ~32 µs of CPU per message with the EventsExecutor).
@@ -72,16 +72,14 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import BagError, ConfigError
-from dar_control.nodes.common import CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS, run_node
+from dar_control.nodes import common
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.recording import BagWriter, layout, msgdefs
 
 MSG_CLASSES = {layout.JOINT_STATE_TYPE: JointState, layout.FLOAT_ARRAY_TYPE: Float64MultiArray,
                layout.CLOCK_TYPE: ClockMsg}
 #: QoS the nodes publish with (nodes/common.py; the bench publisher uses them)
-PUB_QOS = {layout.REFERENCE: STATE_QOS, layout.JOINT_STATES: STATE_QOS, layout.EFFORT_COMMAND: COMMAND_QOS,
-           layout.EFFORT_APPLIED: COMMAND_QOS, layout.CONTROLLER_STATE: STATE_QOS, layout.FAULT: STATE_QOS,
-           layout.CLOCK: CLOCK_PUB_QOS, layout.BRIDGE_STATUS: STATE_QOS}
+PUB_QOS = {t: common.CLOCK_PUB_QOS if t == layout.CLOCK else common.PUB_QOS for t in layout.TOPIC_TYPES}
 
 SPECS = [
     ParamSpec("output", "", "bag directory to create (required); refused if it exists unless overwrite",
@@ -214,7 +212,7 @@ class RecorderNode(Node):
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    return run_node(RecorderNode, args)
+    return common.run_node(RecorderNode, args)
 
 
 # ------------------------------------------------------------------ bench publisher

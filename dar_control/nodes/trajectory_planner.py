@@ -6,8 +6,8 @@ step, t + dt (and, on the first tick, that of t too), so the reference is
 waiting at the controller before the plant's next state: the planner is off
 the loop's critical path (plant -> controller -> fault injector -> plant).
 realtime: a wall-clock timer at ``rate_hz``; the path's t = 0 is the first
-torque command (the loop is closed), before that the start point is held. realtime: a wall-clock timer at ``rate_hz``, the path
-starting at the first tick. After the path ends the last point is held.
+torque command (the loop is closed), before that the start point is held.
+After the path ends the last point is held.
 """
 from __future__ import annotations
 
@@ -20,7 +20,7 @@ from dar_control.params import RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import PaperTrajectory, PathParams
 
-from .common import STATE_QOS, run_node, stamp_to_ns
+from .common import PUB_QOS, STATE_QOS, run_node, stamp_to_ns
 from .params import ParamSpec, declare_parameters
 from .shared import SCENARIO_SPECS, JointStateMessage, scenario_data
 
@@ -41,7 +41,7 @@ class PlannerNode(Node):
         self.dt_ns = int(round(float(data.get("sim", {}).get("dt", 1e-3)) * 1e9))
         self.last_ns = None
         self.msg = JointStateMessage()
-        self.pub = self.create_publisher(JointState, L.REFERENCE, STATE_QOS)
+        self.pub = self.create_publisher(JointState, L.REFERENCE, PUB_QOS)
         self.t0_ns = None
         if self.p["mode"] == "lockstep":
             # reliable (not the TimeSource profile): a lost tick would stall lockstep

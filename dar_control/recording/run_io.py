@@ -74,7 +74,8 @@ from dar_control.recording import layout, msgdefs
 from dar_control.recording.bag import BagWriter, TopicArrays, qos_profile, read_config, read_topic_arrays
 
 _NS = 1_000_000_000
-_QOS = {layout.CLOCK: qos_profile(depth=1)}   # as the nodes publish (nodes/common.py), else reliable keep-last 10
+# as the nodes publish (nodes/common.py: CLOCK_PUB_QOS, PUB_QOS): reliable, volatile, keep-last 1 / 1000
+_QOS = {tp: qos_profile(depth=1 if tp == layout.CLOCK else 1000) for tp in layout.TOPIC_TYPES}
 
 
 class TruncatedRunWarning(UserWarning):
@@ -206,7 +207,7 @@ def write_run(run: RunData, path: str | os.PathLike[str], *, config: Mapping[str
     blobs = [(tp, rows[tp].tobytes(), rows[tp].shape[1]) for tp in order]
     with BagWriter(path, config=stored, overwrite=overwrite, chunk_size=chunk_size) as bag:
         for tp in order:
-            bag.add_topic(tp, layout.TOPIC_TYPES[tp], _QOS.get(tp))
+            bag.add_topic(tp, layout.TOPIC_TYPES[tp], _QOS[tp])
         write = bag.write
         for k, stamp in enumerate(ns.tolist()):
             for tp, blob, size in blobs:

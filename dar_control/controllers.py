@@ -216,6 +216,15 @@ class AifoFtsmc:
         self._sat_row = st[_SAT, :n]
         self.last = ControllerOutput(self._tau, self._e, self.s, self.U_hat, self._sat_row)
 
+    def warm_up(self) -> None:
+        """Load (or compile) the tick's kernels on a throw-away twin; this
+        controller's state is untouched. Nodes call it before they spin: the
+        first load costs 0.1-0.3 s, a stall the realtime loop cannot absorb."""
+        twin = AifoFtsmc(self.model, self.config)
+        q0, z = np.array(self.model.robot.q0, dtype=float), np.zeros(N_JOINTS)
+        for dt in (0.0, self.config.dt, 0.9 * self.config.dt):
+            twin.step(q0, z, q0, z, z, dt)
+
     def set_torque_limit(self, limit) -> None:
         """Change the saturation [N m] per joint (a runtime parameter of the node)."""
         self._par[_LIM] = _gain("torque_limit", limit)

@@ -123,6 +123,13 @@ class FaultInjector:
     def reset(self) -> None:
         self._held.fill(np.nan)
 
+    def warm_up(self) -> None:
+        """Load (or compile) the fault kernel now, on scratch arrays. Without
+        it the first call after the first onset loads it: a 289 ms stall of
+        the realtime fault injector measured right at the paper's fault."""
+        z = np.zeros(N_JOINTS)
+        _apply(self._table, self._held.copy(), math.inf, z, z, z, np.zeros(N_JOINTS), np.zeros(N_JOINTS))
+
     def apply(self, t: float, q, qdot, torque) -> tuple[np.ndarray, np.ndarray]:
         """Return (applied torque, injected eta*phi), both (4,) [N m].
 

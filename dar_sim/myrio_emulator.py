@@ -459,8 +459,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         actuator = actuator_from_params(load_hardware_yaml(args.config))
         plant = build_plant(args.params, args.attach_time, args.no_object)
-        plant.step(np.zeros(4), plant.config.dt)   # compile (cached) before serving
-        plant.reset()
+        plant.warm_up()                            # load the kernels before serving
         settings = FaultSettings()
         settings.update({"drop": args.drop, "corrupt": args.corrupt, "delay_ms": args.delay_ms,
                          "rx_drop": args.rx_drop, "rx_corrupt": args.rx_corrupt})

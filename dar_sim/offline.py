@@ -91,11 +91,8 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
 def warm_up(scn: Scenario) -> None:
     """Load (or compile) every kernel of a tick on throw-away objects, so the
     timed loop measures simulation, not numba's cache."""
-    ctrl, plant, inj = scn.make_controller(), scn.make_plant(), scn.make_injector()
-    z = np.zeros(N_JOINTS)
-    for dt in (scn.dt, scn.dt):
-        tau = ctrl.step(plant.q, plant.qdot, plant.q, z, z, dt)
-        plant.step(inj.apply(1e9, plant.q, plant.qdot, tau)[0], dt)
+    for core in (scn.make_controller(), scn.make_plant(), scn.make_injector()):
+        core.warm_up()
 
 
 @numba.njit(cache=True)

@@ -157,6 +157,13 @@ class DualArmPlant:
         if it < 0:
             raise DomainError(f"plant state diverged at t = {self.t:.3f} s (q = {self.q.tolist()})")
 
+    def warm_up(self) -> None:
+        """Load (or compile) the step kernels on a throw-away twin (both the
+        nominal and a changed step size); this plant's state is untouched."""
+        twin = DualArmPlant(self.config)
+        for dt in (self.config.dt, 0.9 * self.config.dt):
+            twin.step(np.zeros(N_JOINTS), dt)
+
     def energy(self) -> float:
         """Kinetic + potential energy [J] (object included while held)."""
         return float(self.model.energy(self.q, self.qdot, with_object=self.holding))

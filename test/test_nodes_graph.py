@@ -165,6 +165,39 @@ def test_planner_publishes_the_path_start_on_clock(ros_env):
     np.testing.assert_allclose(ref.effort, 0.0, atol=1e-12)   # q̈_d at t = 0
 
 
+def test_realtime_planner_holds_the_start_until_torque_reaches_the_plant(ros_env):
+    """The path starts at the first /dar/effort_applied, not at the controller's
+    first command (the injector may join later; the plant stays braked till then)."""
+    probe = ros_env.probe()
+    probe.subscribe(L.REFERENCE, JointState, STATE_QOS)
+    start(ros_env, "trajectory_planner", mode="realtime", rate_hz=200.0)
+    probe.wait_for_subscribers(L.EFFORT_APPLIED, timeout=60.0)
+    held = probe.wait_for_messages(L.REFERENCE, JointState, count=40, timeout=30.0)   # 0.2 s at 200 Hz
+    assert max(np.abs(np.array(m.position) - Q0).max() for m in held) <= 1e-12
+
+    def moved():      # published again until it arrives: the planner's reader may match late
+        probe.publish(L.EFFORT_APPLIED, Float64MultiArray(data=[0.0] * 4), STATE_QOS)
+        return any(np.abs(np.array(m.position) - Q0).max() > 1e-9 for m in probe.messages(L.REFERENCE))
+    wait_until(moved, 30.0, "the path to move after the first applied torque")
+
+
+def test_realtime_session_tracks_phase_one(ros_env, tmp_path):
+    """The realtime graph closes the loop like the offline run: no start race
+    (path running while the plant is braked), no kernel-loading stall."""
+    import json
+    import subprocess
+
+    out = tmp_path / "m.json"
+    env = {k: v for k, v in ros_env.env.items() if k != "ROS_DOMAIN_ID"}
+    p = subprocess.run([console_script("dar-sim"), "--mode", "realtime", "--duration", "2.5", "--record",
+                        str(tmp_path / "bag"), "--metrics-json", str(out), "--no-progress"],
+                       env=env, capture_output=True, text=True, timeout=300)
+    assert p.returncode == 0, p.stdout + p.stderr
+    m = json.loads(out.read_text())
+    # offline: 0.07 deg; a start race or a stall gives 10-60 deg (loose for VM stalls)
+    assert max(m["phases"]["phase1"]["max_error_deg"]) < 1.0, m["phases"]["phase1"]
+
+
 @pytest.mark.parametrize("node, param, value", [("controller", "alpha", "1.5"),
                                                 ("controller", "controller", "scheme3"),
                                                 ("fault_injector", "kappa", "-2.0"),

@@ -106,3 +106,24 @@ def test_cli_writes_the_metrics_contract(tmp_path, capsys):
 def test_cli_rejects_bad_options(capsys):
     assert dar_sim_main(["--mode", "offline", "--alpha", "1.5", "--no-progress"]) == 2
     assert "alpha" in capsys.readouterr().err
+
+
+def test_warm_up_leaves_each_core_as_it_was():
+    """Nodes warm their cores before spinning; a warmed core steps exactly like a fresh one."""
+    scn = build_scenario(RunOptions(duration=0.1))
+    q_d, qd_d, qdd_d = scn.trajectory.sample(0.05)
+    for make in (scn.make_controller, scn.make_plant, scn.make_injector):
+        warmed, fresh = make(), make()
+        warmed.warm_up()
+        outs = []
+        for core in (warmed, fresh):
+            if hasattr(core, "U_hat"):                 # controller
+                r = [core.step(q_d + 0.01, qd_d, q_d, qd_d, qdd_d, 1e-3).copy() for _ in range(3)]
+            elif hasattr(core, "qdot"):                # plant
+                for _ in range(3):
+                    core.step(np.full(4, 0.2), 1e-3)
+                r = [core.q.copy(), core.qdot.copy()]
+            else:                                      # fault injector, past every onset
+                r = [core.apply(9.0, q_d, qd_d, np.full(4, 0.5))[0].copy()]
+            outs.append(np.array(r))
+        np.testing.assert_array_equal(outs[0], outs[1], err_msg=make.__name__)

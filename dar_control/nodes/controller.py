@@ -50,6 +50,7 @@ class ControllerNode(Node):
         cfg = ControllerConfig.from_scenario(data, self.p["controller"], alpha=self.p["alpha"],
                                              adaptation=self.p["adaptation"], integral_gain=self.p["integral_gain"])
         self.core = AifoFtsmc(DualArmModel(RobotParams.from_dict(data["robot"])), cfg)
+        self.core.warm_up()              # kernels loaded before the loop runs (realtime: no start stall)
         self._apply({"torque_limit": self.p["torque_limit"]})
         self.lockstep = self.p["mode"] == "lockstep"
         self.rejects = RejectCounter(self.get_logger())

@@ -6,7 +6,11 @@ step, t + dt (and, on the first tick, that of t too), so the reference is
 waiting at the controller before the plant's next state: the planner is off
 the loop's critical path (plant -> controller -> fault injector -> plant).
 realtime: a wall-clock timer at ``rate_hz``; the path's t = 0 is the first
-torque command (the loop is closed), before that the start point is held.
+torque on /dar/effort_applied (what reaches the plant or the myRIO bridge:
+the loop is closed), before that the start point is held. Not the
+controller's first command: the fault injector may be matched, or running,
+a few hundred ms later (measured 241 ms), and a path that runs while the
+plant is still braked saturates the controller and winds up its adaptation.
 After the path ends the last point is held.
 """
 from __future__ import annotations
@@ -47,7 +51,7 @@ class PlannerNode(Node):
             # reliable (not the TimeSource profile): a lost tick would stall lockstep
             self.create_subscription(Clock, L.CLOCK, self.on_clock, STATE_QOS)
         else:
-            self.create_subscription(Float64MultiArray, L.EFFORT_COMMAND, self.on_first_command, STATE_QOS)
+            self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_first_command, STATE_QOS)
             self.create_timer(1.0 / self.p["rate_hz"], self.on_timer)
         self.get_logger().info(f"path of {self.traj.duration:.2f} s, arc {self.traj.end_angle_deg:.1f} deg end angle, "
                                f"mode = {self.p['mode']}")

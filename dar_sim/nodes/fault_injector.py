@@ -46,6 +46,7 @@ class FaultInjectorNode(Node):
         self.p = declare_parameters(self, SPECS, apply=self._apply)
         self.data = scenario_data(self.p["params_file"])
         self.injector = self._load(self.p["faults"], self.p["kappa"])
+        self.injector.warm_up()          # else the first fault's onset loads the kernel: a 0.3 s stall
         self.injector.enabled = self.p["enabled"]
         self.lockstep = self.p["mode"] == "lockstep"
         self.rejects = RejectCounter(self.get_logger())

@@ -48,6 +48,7 @@ class PlantNode(Node):
         scn = build_scenario(RunOptions(params=self.p["params_file"] or None,
                                         duration=self.p["duration_s"] or None))
         self.plant = scn.make_plant()
+        self.plant.warm_up()             # before the first command, not during it
         self.dt = scn.dt
         self.dt_ns = int(round(scn.dt * 1e9))
         self.steps = scn.steps

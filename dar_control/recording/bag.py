@@ -13,10 +13,15 @@ metadata.yaml under keys ``dar_aifo.config.<key>``).
 Write path.  Records are appended to an in-memory chunk; a message is
 committed by a single list append, so an exception that lands inside
 :meth:`BagWriter.write` (KeyboardInterrupt from a signal) leaves no torn
-record behind.  A full chunk goes to the OS in one unbuffered write with
-SIGINT/SIGTERM blocked, so after SIGKILL only the open chunk is lost and
-:func:`dar_control.recording.recover.recover_bag` restores the rest.
-Schemas, channels and the configuration are written outside chunks at once.
+record behind.  A full chunk goes to the OS in one unbuffered write, so after
+SIGKILL only the open chunk is lost and
+:func:`dar_control.recording.recover.recover_bag` restores the rest.  Each
+write to the file is a transaction whose bookkeeping (chunk index, message
+counts) is applied in one step once its bytes are in the file, and settled
+by the file position if an exception cut in between (see
+:class:`BagWriter`), so the summary and metadata.yaml count exactly the
+messages the file holds.  Schemas, channels and the configuration are
+written outside chunks at once.
 
 Readers work on a bag directory or a bare ``.mcap`` by one linear pass
 (mcap's StreamReader for the record framing, a tight loop for chunk
@@ -39,7 +44,7 @@ import threading
 import time
 import warnings
 import zlib
-from collections.abc import Iterable, Iterator, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from io import BytesIO
 from pathlib import Path
 from typing import Any
@@ -61,7 +66,6 @@ _MAGIC = b"\x89MCAP0\r\n"
 _MSG = struct.Struct("<BQHIQQ")       # opcode, length, channel id, sequence, log time, publish time
 _REC = struct.Struct("<BQ")
 _MSG_INDEX = struct.Struct("<BQHI")   # opcode, length, channel id, byte length of (time, offset) pairs
-_SIGNALS = {signal.SIGINT, signal.SIGTERM}
 _INFINITE = {"sec": 9223372036, "nsec": 854775807}   # RMW_DURATION_INFINITE as rosbag2 writes it
 _QOS_NAMES = {  # rmw enum values (metadata version <= 8) -> version-9 names
     "history": ["system_default", "keep_last", "keep_all", "unknown"],
@@ -93,10 +97,10 @@ def raise_on_signals(signums: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -
     ``with BagWriter(...)`` block finalises the bag on either signal.  Main
     thread only (a ``signal.signal`` rule).  ROS nodes do not need it: rclpy's
     own handlers end ``spin()`` on both signals and the node's ``finally``
-    closes the bag.  The exception may land anywhere, also inside
-    ``BagWriter.write`` (a message is committed by one list append, chunk
-    flushes and ``close`` run with the signals blocked), so nothing torn is
-    written.
+    closes the bag.  The exception may land anywhere, also inside any
+    ``BagWriter`` call (a message is committed by one list append, file writes
+    are settled transactions, ``close`` finishes before it re-raises a signal
+    that lands inside it), so nothing torn or miscounted is written.
     """
     def handler(signum: int, frame: Any) -> None:
         raise SignalInterrupt(signum)
@@ -107,19 +111,6 @@ def raise_on_signals(signums: Iterable[int] = (signal.SIGINT, signal.SIGTERM)) -
     finally:
         for s, h in old.items():
             signal.signal(s, h)
-
-
-@contextlib.contextmanager
-def _signals_blocked() -> Iterator[None]:
-    """Defer SIGINT/SIGTERM (and the exceptions their handlers raise) over a critical section."""
-    if not hasattr(signal, "pthread_sigmask"):
-        yield
-        return
-    old = signal.pthread_sigmask(signal.SIG_BLOCK, _SIGNALS)
-    try:
-        yield
-    finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, old)
 
 
 # --------------------------------------------------------------------------- QoS and config
@@ -227,14 +218,46 @@ def _yaml(data: Any) -> str:
 
 
 # --------------------------------------------------------------------------- writer
-@dataclasses.dataclass
+@dataclasses.dataclass(frozen=True)
 class _Topic:
     id: int
     name: str
     msgtype: str
     qos: list[dict[str, Any]]
     type_hash: str
-    count: int = 0
+
+
+@dataclasses.dataclass(frozen=True)
+class _Stats:
+    """What the flushed chunks hold: messages per channel id, first and last log time."""
+
+    counts: Mapping[int, int] = dataclasses.field(default_factory=dict)
+    start: int | None = None
+    end: int = 0
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class _Tx:
+    """Bytes to write at file offset ``start`` and the writer state once they are in the file.
+
+    ``attrs`` are writer attributes, ``_pos`` and ``_pending`` included;
+    ``append`` an index record ``(list, length before, record)``.  See
+    :meth:`BagWriter._settle` for how they are applied.
+    """
+
+    start: int
+    end: int
+    blob: bytes
+    attrs: dict[str, Any]
+    append: tuple[list[Any], int, Any] | None = None
+
+
+def _tx(start: int, blob: bytes, append: tuple[list[Any], int, Any] | None = None, **attrs: Any) -> _Tx:
+    end = start + len(blob)
+    return _Tx(start, end, blob, {**attrs, "_pos": end, "_pending": None}, append)
+
+
+_CLOSE_ATTEMPTS = 10   # signals landing inside close() that it absorbs before it gives up (close() again resumes)
 
 
 def _prepare_dir(path: Path, overwrite: bool) -> None:
@@ -268,7 +291,26 @@ class BagWriter:
 
     ``close()`` is idempotent and safe in ``finally`` blocks and from signal
     handlers; the context manager closes on any exit, exceptions included.
-    Thread-safe (one lock); writes after ``close()`` raise BagError.
+    An exception raised by a signal handler anywhere inside a writer call
+    leaves the counts equal to what the file holds.  Thread-safe (one lock);
+    writes after ``close()`` raise BagError.  Of the methods, only ``close``
+    may be called from a signal handler: it finalises the bag at once, and
+    a ``write`` it interrupted may or may not be in it.
+
+    Notes
+    -----
+    Every change to the file is a transaction (:class:`_Tx`): its bytes and
+    the bookkeeping that goes with them (chunk index, message counts, the
+    emptied open chunk) are computed first, touching nothing; the bytes are
+    written; then the bookkeeping is applied in one step.  If an exception
+    lands between the write and that step, the next writer call (``close``
+    from ``__exit__``) settles the transaction by the file position: all
+    bytes there, apply it; none or some, cut the file back and forget it (its
+    messages are still in the open chunk).  So a message is counted exactly
+    when the chunk that stores it is in the file.  ``pthread_sigmask`` cannot
+    give this: any thread may take a process-directed signal (numpy's
+    OpenBLAS threads do not block it), and Python then runs the handler in
+    the main thread at its next check, mask or not.
     """
 
     def __init__(self, path: str | os.PathLike[str], *, config: Mapping[str, Any] | None = None,
@@ -297,36 +339,87 @@ class BagWriter:
         self.mcap_path = self.path / f"{self.path.name}_0.mcap"
         self._fd = os.open(self.mcap_path, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o644)
         self._closed = False
+        self._closing = False
+        self._phase = 0                          # close(): 1 = rosbag2 record written, 2 = summary and footer
         self._lock = threading.RLock()
         self._chunk_size = chunk_size
-        self._pos = 0
+        self._pos = 0                            # file offset up to which every write is accounted for
+        self._pending: _Tx | None = None         # a transaction written (perhaps partly) but not applied
         self._ids: dict[str, int] = {}           # topic -> channel id (hot path); emptied on close
         self._topics: dict[str, _Topic] = {}
         self._schemas: dict[str, Schema] = {}    # msgtype -> schema
         self._channels: list[Channel] = []
         self._chunk = bytearray()
         self._idx: list[tuple[int, int, int, int]] = []   # (channel, log time, offset, end) per message
+        self._stats = _Stats()
         self._chunk_indexes: list[ChunkIndex] = []
         self._metadata_indexes: list[MetadataIndex] = []
-        self._start: int | None = None
-        self._end = 0
-        self._emit(_MAGIC + _record_bytes(Header(profile="ros2", library=f"dar_aifo/{_version()}")))
+        header = _MAGIC + _record_bytes(Header(profile="ros2", library=f"dar_aifo/{_version()}"))
+        self._run(lambda: _tx(0, header) if self._pos == 0 else None)
         self.add_metadata(CONFIG_RECORD, self._config)
 
-    # ------------------------------------------------------------------ setup
-    def _emit(self, data: bytes | memoryview) -> None:
-        """Unbuffered write of whole records: a SIGKILL after this keeps them (page cache)."""
-        view = memoryview(data)
-        with _signals_blocked():  # no exception between partial os.write calls
-            try:
-                while view:
-                    view = view[os.write(self._fd, view):]
-            except OSError as exc:
-                raise BagError(f"writing {self.mcap_path}: {exc}") from exc
-            self._pos += len(data)
+    # ------------------------------------------------------------------ transactions
+    def _run(self, prepare: Callable[[], _Tx | None]) -> None:
+        """Write the transaction ``prepare()`` returns (None: nothing to do), preparing it again
+        if a signal handler changed the file after it was prepared."""
+        while True:
+            self._settle()
+            tx = prepare()
+            if tx is None or self._transact(tx):
+                return
 
+    def _transact(self, tx: _Tx) -> bool:
+        """Write ``tx`` and apply it; False, with nothing written, if the file moved on since ``tx``
+        was prepared.  Between a check of ``_pending`` and the ``os.write`` that relies on it there is
+        no call, hence no point where Python runs a signal handler."""
+        if self._fd < 0:
+            raise BagError(f"bag {self.path} is closed")
+        if self._pos != tx.start or self._pending is not None:
+            return False
+        self._pending = tx
+        view = memoryview(tx.blob)
+        try:
+            while view:
+                if self._pending is not tx:   # a handler cut our partial write back (or closed the bag)
+                    return False
+                view = view[os.write(self._fd, view):]
+        except OSError as exc:
+            with contextlib.suppress(BagError):
+                self._settle()
+            raise BagError(f"writing {self.mcap_path}: {exc}") from exc
+        self._settle()
+        return True
+
+    def _settle(self) -> None:
+        """Apply the pending transaction if all its bytes are in the file, else cut the file back."""
+        tx = self._pending
+        if tx is None:
+            return
+        try:
+            at = os.lseek(self._fd, 0, os.SEEK_CUR) if self._fd >= 0 else -1
+            if self._pending is not tx:   # a signal handler settled it meanwhile
+                return
+            if at == tx.end:
+                # From the check above to the end of update() there is no call, so no signal handler
+                # (a close()) runs halfway through; ``attrs`` clears ``_pending`` in the same step.
+                if tx.append is not None:
+                    records, n, record = tx.append
+                    records[n:] = [record]
+                self.__dict__.update(tx.attrs)
+                return
+            if self._fd >= 0:
+                os.lseek(self._fd, tx.start, os.SEEK_SET)
+                if self._pending is not tx:
+                    return
+                os.ftruncate(self._fd, tx.start)
+        except OSError as exc:
+            raise BagError(f"writing {self.mcap_path}: {exc}") from exc
+        if self._pending is tx:
+            self._pending = None
+
+    # ------------------------------------------------------------------ setup
     def _check_open(self) -> None:
-        if self._closed:
+        if self._closed or self._closing:
             raise BagError(f"bag {self.path} is closed")
 
     def add_metadata(self, name: str, data: Mapping[str, str]) -> None:
@@ -336,8 +429,12 @@ class BagWriter:
             if not all(isinstance(k, str) and isinstance(v, str) for k, v in data.items()):
                 raise DomainError(f"metadata {name!r} must map str to str")
             raw = _record_bytes(Metadata(name=name, metadata=dict(data)))
-            self._metadata_indexes.append(MetadataIndex(offset=self._pos, length=len(raw), name=name))
-            self._emit(raw)
+            self._run(lambda: self._metadata_tx(name, raw))
+
+    def _metadata_tx(self, name: str, raw: bytes, **attrs: Any) -> _Tx:
+        start, indexes = self._pos, self._metadata_indexes
+        return _tx(start, raw, (indexes, len(indexes), MetadataIndex(offset=start, length=len(raw), name=name)),
+                   **attrs)
 
     def add_topic(self, name: str, msgtype: str, qos: Any = None, *, msgdef: str | None = None,
                   type_hash: str | None = None, msgdef_encoding: str = "ros2msg") -> None:
@@ -353,8 +450,6 @@ class BagWriter:
             self._check_open()
             if not isinstance(name, str) or not name:
                 raise DomainError(f"topic name must be a non-empty string, got {name!r}")
-            if name in self._topics:
-                raise DomainError(f"topic {name!r} was added already")
             parts = msgtype.split("/") if isinstance(msgtype, str) else []
             if len(parts) != 3 or not all(parts):
                 raise DomainError(f"msgtype must look like 'pkg/msg/Type', got {msgtype!r}")
@@ -362,20 +457,30 @@ class BagWriter:
                 msgdef, digest = msgdefs.msgdef(msgtype)
                 type_hash = type_hash or digest
             profiles = _qos_list(qos)
-            schema = self._schemas.get(msgtype)
-            if schema is None:
-                schema = Schema(id=len(self._schemas) + 1, name=msgtype, encoding=msgdef_encoding,
-                                data=msgdef.encode())
-                self._schemas[msgtype] = schema
-                self._emit(_record_bytes(schema))
-            elif schema.data != msgdef.encode():
-                raise DomainError(f"msgtype {msgtype} added again with a different definition")
-            channel = Channel(id=len(self._channels) + 1, topic=name, message_encoding="cdr", schema_id=schema.id,
-                              metadata={"offered_qos_profiles": _yaml(profiles), "topic_type_hash": type_hash or ""})
-            self._emit(_record_bytes(channel))
-            self._channels.append(channel)
-            self._topics[name] = _Topic(channel.id, name, msgtype, profiles, type_hash or "")
-            self._ids[name] = channel.id
+            qos_text, encoded = _yaml(profiles), msgdef.encode()
+            if name in self._topics:
+                raise DomainError(f"topic {name!r} was added already")
+
+            def prepare() -> _Tx:
+                self._check_open()
+                start, schemas, channels = self._pos, self._schemas, self._channels
+                if name in self._topics:
+                    raise DomainError(f"topic {name!r} was added already")
+                schema = schemas.get(msgtype)
+                blob = b""
+                if schema is None:
+                    schema = Schema(id=len(schemas) + 1, name=msgtype, encoding=msgdef_encoding, data=encoded)
+                    blob = _record_bytes(schema)
+                elif schema.data != encoded:
+                    raise DomainError(f"msgtype {msgtype} added again with a different definition")
+                channel = Channel(id=len(channels) + 1, topic=name, message_encoding="cdr", schema_id=schema.id,
+                                  metadata={"offered_qos_profiles": qos_text,
+                                            "topic_type_hash": type_hash or ""})
+                topic = _Topic(channel.id, name, msgtype, profiles, type_hash or "")
+                return _tx(start, blob + _record_bytes(channel), _schemas={**schemas, msgtype: schema},
+                           _channels=[*channels, channel], _topics={**self._topics, name: topic},
+                           _ids={**self._ids, name: channel.id})
+            self._run(prepare)
 
     # ------------------------------------------------------------------ hot path
     def write(self, topic: str, data: bytes | bytearray | memoryview, log_time_ns: int,
@@ -387,8 +492,10 @@ class BagWriter:
         :meth:`flush` or on :meth:`close`.
         """
         with self._lock:
+            if self._pending is not None:   # an exception interrupted a flush: the open chunk depends on it
+                self._settle()
             cid = self._ids.get(topic)
-            if cid is None:
+            if cid is None or self._closing:   # no call from this check to reading the open chunk
                 self._check_open()
                 raise DomainError(f"topic {topic!r} was not added (add_topic first); known: {sorted(self._ids)}")
             idx = self._idx
@@ -406,7 +513,7 @@ class BagWriter:
             buf += data
             idx.append((cid, log_time_ns, off, len(buf)))   # the commit point
             if len(buf) >= self._chunk_size:
-                self._flush_chunk()
+                self._run(self._chunk_tx)
 
     def write_message(self, topic: str, msg: Any, log_time_ns: int, publish_time_ns: int | None = None) -> None:
         """Serialize and append a rosbags message (``msgdefs`` builders) or an rclpy message."""
@@ -430,50 +537,41 @@ class BagWriter:
         """Write the open chunk now (e.g. from a 1 s timer: bounds what a SIGKILL can lose in time)."""
         with self._lock:
             self._check_open()
-            self._flush_chunk()
+            self._run(self._chunk_tx)
 
-    def _flush_chunk(self) -> None:
-        idx = self._idx
+    def _chunk_tx(self) -> _Tx | None:
+        """The open chunk and its message indexes; applied, they count its messages and empty it."""
+        start, buf, idx, stats, indexes = self._pos, self._chunk, self._idx, self._stats, self._chunk_indexes
         if not idx:
-            self._chunk.clear()
-            return
-        with _signals_blocked():
-            data = bytes(memoryview(self._chunk)[:idx[-1][3]])
-            cids, times, offsets, _ = zip(*idx)
-            t0, t1 = min(times), max(times)
-            c = np.array(cids, dtype=np.uint16)
-            pairs = np.empty((len(idx), 2), dtype="<u8")
-            pairs[:, 0] = times
-            pairs[:, 1] = offsets
-            compressed = self._compress(data)
-            chunk = _record_bytes(Chunk(compression=self._compression, data=compressed,
-                                        message_start_time=t0, message_end_time=t1,
-                                        uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
-            start = self._pos
-            parts = [chunk]
-            index_offsets: dict[int, int] = {}
-            counts: dict[int, int] = {}
-            pos = start + len(chunk)
-            for cid in np.unique(c).tolist():
-                sel = pairs[c == cid]
-                rec = _MSG_INDEX.pack(7, 6 + sel.nbytes, cid, sel.nbytes) + sel.tobytes()
-                index_offsets[cid] = pos
-                counts[cid] = len(sel)
-                pos += len(rec)
-                parts.append(rec)
-            self._emit(b"".join(parts))
-            self._chunk_indexes.append(ChunkIndex(
-                message_start_time=t0, message_end_time=t1, chunk_start_offset=start, chunk_length=len(chunk),
-                message_index_offsets=index_offsets, message_index_length=pos - start - len(chunk),
-                compression=self._compression, compressed_size=len(compressed),
-                uncompressed_size=len(data)))
-            by_id = {t.id: t for t in self._topics.values()}
-            for cid, n in counts.items():
-                by_id[cid].count += n
-            self._start = t0 if self._start is None else min(self._start, t0)
-            self._end = max(self._end, t1)
-            self._chunk = bytearray()
-            self._idx = []
+            return None
+        data = bytes(memoryview(buf)[:idx[-1][3]])
+        cids, times, offsets, _ = zip(*idx)
+        t0, t1 = min(times), max(times)
+        c = np.array(cids, dtype=np.uint16)
+        pairs = np.empty((len(idx), 2), dtype="<u8")
+        pairs[:, 0] = times
+        pairs[:, 1] = offsets
+        compressed = self._compress(data)
+        chunk = _record_bytes(Chunk(compression=self._compression, data=compressed,
+                                    message_start_time=t0, message_end_time=t1,
+                                    uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data)))
+        parts = [chunk]
+        index_offsets: dict[int, int] = {}
+        counts = dict(stats.counts)
+        pos = start + len(chunk)
+        for cid in np.unique(c).tolist():
+            sel = pairs[c == cid]
+            rec = _MSG_INDEX.pack(7, 6 + sel.nbytes, cid, sel.nbytes) + sel.tobytes()
+            index_offsets[cid] = pos
+            counts[cid] = counts.get(cid, 0) + len(sel)
+            pos += len(rec)
+            parts.append(rec)
+        index = ChunkIndex(
+            message_start_time=t0, message_end_time=t1, chunk_start_offset=start, chunk_length=len(chunk),
+            message_index_offsets=index_offsets, message_index_length=pos - start - len(chunk),
+            compression=self._compression, compressed_size=len(compressed), uncompressed_size=len(data))
+        new = _Stats(counts, t0 if stats.start is None else min(stats.start, t0), max(stats.end, t1))
+        return _tx(start, b"".join(parts), (indexes, len(indexes), index), _stats=new, _chunk=bytearray(), _idx=[])
 
     # ------------------------------------------------------------------ close
     @property
@@ -484,13 +582,15 @@ class BagWriter:
     def message_count(self) -> int:
         """Messages written so far (including the open chunk)."""
         with self._lock:
-            return sum(t.count for t in self._topics.values()) + len(self._idx)
+            stats, idx = self._stats, self._idx
+            return sum(stats.counts.values()) + len(idx)
 
     def bag_metadata(self) -> dict[str, Any]:
         """The rosbag2 BagMetadata (metadata.yaml without its wrapper) as of the last flushed chunk."""
-        start = self._start or 0
-        duration = self._end - start if self._start is not None else 0
-        total = sum(t.count for t in self._topics.values())
+        stats, topics = self._stats, self._topics
+        start = stats.start or 0
+        duration = stats.end - start if stats.start is not None else 0
+        total = sum(stats.counts.values())
         name = self.mcap_path.name
         return {
             "version": 9, "storage_identifier": "mcap", "duration": {"nanoseconds": duration},
@@ -498,7 +598,7 @@ class BagWriter:
             "topics_with_message_count": [
                 {"topic_metadata": {"name": t.name, "type": t.msgtype, "serialization_format": "cdr",
                                     "offered_qos_profiles": t.qos, "type_description_hash": t.type_hash},
-                 "message_count": t.count} for t in self._topics.values()],
+                 "message_count": stats.counts.get(t.id, 0)} for t in topics.values()],
             "compression_format": "", "compression_mode": "", "relative_file_paths": [name],
             "files": [{"path": name, "starting_time": {"nanoseconds_since_epoch": start},
                        "duration": {"nanoseconds": duration}, "message_count": total}],
@@ -507,34 +607,71 @@ class BagWriter:
         }
 
     def close(self) -> None:
-        """Finish the open chunk, write summary, footer and metadata.yaml. Idempotent."""
-        with self._lock:
-            if self._closed:
-                return
-            with _signals_blocked():
-                try:
-                    self._flush_chunk()
-                    self.add_metadata("rosbag2", {"serialized_metadata": _yaml(self.bag_metadata())})
-                    self._emit(_record_bytes(DataEnd(data_section_crc=0)))
-                    self._emit_summary()
-                    os.fsync(self._fd)
-                finally:
-                    self._closed = True
-                    self._ids = {}
-                    os.close(self._fd)
-                meta = self.path / "metadata.yaml"
-                tmp = meta.with_name("metadata.yaml.tmp")
-                tmp.write_text(_yaml({"rosbag2_bagfile_information": self.bag_metadata()}), encoding="utf-8")
-                os.replace(tmp, meta)
+        """Finish the open chunk, write summary, footer and metadata.yaml. Idempotent.
 
-    def _emit_summary(self) -> None:
-        start = self._pos
-        stats = Statistics(
-            message_count=sum(t.count for t in self._topics.values()), schema_count=len(self._schemas),
+        A KeyboardInterrupt or SystemExit raised inside (a second signal) is
+        held back until the bag is finalised, then raised.  After any other
+        error the bag stays unfinished and another ``close()`` resumes.
+        """
+        attempts, interrupt = 0, None
+        while True:   # the try starts at once: no call before it where a signal handler could raise
+            try:
+                with self._lock:
+                    if not self._closed:
+                        self._finish()
+                break
+            except (KeyboardInterrupt, SystemExit) as exc:
+                interrupt, attempts = exc, attempts + 1
+                if attempts >= _CLOSE_ATTEMPTS:
+                    raise
+            except Exception:
+                if not self._closed:   # else a close() from a signal handler finished meanwhile
+                    raise
+                break
+        if interrupt is not None:
+            raise interrupt
+
+    def _finish(self) -> None:
+        """The steps of close(); each is done once, so after an interruption it starts again safely."""
+        self._closing = True
+        self._ids = {}
+        self._run(self._chunk_tx)
+        self._run(self._rosbag2_tx)
+        self._run(self._summary_tx)
+        if self._fd >= 0:
+            os.fsync(self._fd)
+            fd, self._fd = self._fd, -1
+            if fd >= 0:
+                os.close(fd)
+        if not self._closed:
+            meta = self.path / "metadata.yaml"
+            tmp = meta.with_name("metadata.yaml.tmp")
+            tmp.write_text(_yaml({"rosbag2_bagfile_information": self.bag_metadata()}), encoding="utf-8")
+            os.replace(tmp, meta)
+        self._chunk, self._idx = bytearray(), []   # an interrupted write() appends to the old ones
+        self._closed = True
+
+    def _rosbag2_tx(self) -> _Tx | None:
+        """The ``rosbag2`` metadata record (metadata.yaml as of the last chunk), once."""
+        if self._phase >= 1:
+            return None
+        raw = _record_bytes(Metadata(name="rosbag2", metadata={"serialized_metadata": _yaml(self.bag_metadata())}))
+        return self._metadata_tx("rosbag2", raw, _phase=1)
+
+    def _summary_tx(self) -> _Tx | None:
+        """Data End, summary section, footer and closing magic, once."""
+        if self._phase >= 2:
+            return None
+        base, stats = self._pos, self._stats
+        data_end = _record_bytes(DataEnd(data_section_crc=0))
+        start = base + len(data_end)
+        summary = Statistics(
+            message_count=sum(stats.counts.values()), schema_count=len(self._schemas),
             channel_count=len(self._channels), attachment_count=0, metadata_count=len(self._metadata_indexes),
-            chunk_count=len(self._chunk_indexes), message_start_time=self._start or 0, message_end_time=self._end,
-            channel_message_counts={t.id: t.count for t in self._topics.values()})
-        groups = [(0x03, list(self._schemas.values())), (0x04, self._channels), (0x0B, [stats]),
+            chunk_count=len(self._chunk_indexes), message_start_time=stats.start or 0,
+            message_end_time=stats.end, channel_message_counts={c.id: stats.counts.get(c.id, 0)
+                                                                for c in self._channels})
+        groups = [(0x03, list(self._schemas.values())), (0x04, self._channels), (0x0B, [summary]),
                   (0x08, self._chunk_indexes), (0x0D, self._metadata_indexes)]
         body = bytearray()
         offsets = []
@@ -550,7 +687,7 @@ class BagWriter:
             body += _record_bytes(o)
         crc = zlib.crc32(_REC.pack(0x02, 20) + struct.pack("<QQ", start, offset_start), zlib.crc32(body))
         footer = _record_bytes(Footer(summary_start=start, summary_offset_start=offset_start, summary_crc=crc))
-        self._emit(bytes(body) + footer + _MAGIC)
+        return _tx(base, data_end + bytes(body) + footer + _MAGIC, _phase=2)
 
     def __enter__(self) -> BagWriter:
         return self
@@ -559,7 +696,8 @@ class BagWriter:
         self.close()
 
     def __del__(self) -> None:
-        if not self._closed and self._fd >= 0:  # not finalised on purpose: a half-done close could corrupt
+        # not finalised here, left as a crash leaves it; getattr: __init__ may have been cut short
+        if not getattr(self, "_closed", True) and self._fd >= 0:
             self._closed = True
             with contextlib.suppress(Exception):
                 os.close(self._fd)

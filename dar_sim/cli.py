@@ -89,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
             run, wall = load_run(out["bag"]), out["wall_time_s"]
             steps = run.n_samples
             a.record = str(out["bag"])
+            a.mode = out["mode"]              # --plant myrio-emulator runs in realtime
     except DarError as exc:
         print(f"dar-sim: error: {exc}", file=sys.stderr)
         return 2

@@ -207,7 +207,7 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
     if bad:
         raise SessionError(f"node(s) exited with errors: {bad} (logs in {logs})")
-    return {"bag": record_dir, "wall_time_s": time.monotonic() - t0, "codes": codes, "config": config,
+    return {"bag": record_dir, "wall_time_s": time.monotonic() - t0, "codes": codes, "config": config, "mode": mode,
             "logs": logs, "steps": scn.steps, "sim_time_s": scn.duration}
 
 

@@ -233,3 +233,17 @@ def test_obstacle_clearance():
 def test_bad_times_name_the_argument(call, err, msg):
     with pytest.raises(err, match=msg):
         call()
+
+
+def test_shift_reference_follows_the_path():
+    """The realtime controller moves the latest reference to the state's stamp."""
+    from dar_control.trajectory import shift_reference
+    tr = TRAJ
+    for dt in (-0.01, -0.005, 0.005, 0.01):
+        worst = max(np.abs(shift_reference(*tr.sample(t), dt)[0] - tr.sample(t + dt)[0]).max()
+                    for t in np.arange(0.02, tr.duration - 0.02, 0.0037))
+        assert worst <= (2.4e-7 if abs(dt) <= 0.005 else 1.9e-6), (dt, worst)
+    q, qd, qdd = shift_reference(np.ones(4), np.full(4, 2.0), np.full(4, 4.0), -0.5)
+    np.testing.assert_allclose(q, 1.0 - 1.0 + 0.5)
+    np.testing.assert_allclose(qd, 0.0)
+    np.testing.assert_allclose(qdd, 4.0)

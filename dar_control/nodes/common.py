@@ -7,8 +7,8 @@ Topics and QoS
 --------------
 All topics are absolute names under ``/dar`` (DESIGN §5); they can still be
 remapped (``--ros-args -r /dar/effort_applied:=/dar/effort_command``).
-State and command topics are RELIABLE, volatile; readers keep the last 10
-(:data:`STATE_QOS`), writers the last 1000 (:data:`PUB_QOS`, 1 s at 1 kHz):
+State and command topics are RELIABLE, keep-last 10, volatile (readers
+:data:`STATE_QOS`, writers :data:`PUB_QOS`, the same profile):
 
 - lockstep (DESIGN §6) advances the plant only when the command for the
   current state arrives; a lost sample stalls or desynchronises the loop, so
@@ -38,16 +38,16 @@ future completes from another thread, so :func:`spin_until_done` always
 passes one; ``spin_once(timeout_sec=1.0)`` works too. Guard conditions are
 not supported (``RuntimeError: Guard conditions not supported``).
 
-Keep-last is not loss-free. A reliable writer drops its oldest sample once
-``depth`` samples wait for an acknowledgement, and a reader matched late (DDS
-discovery is not symmetric: the writer may see the reader well before the
-reader sees the writer) acknowledges nothing until it has matched. With the
-writers' former depth 10 a recorder or test probe lost samples of a lockstep
-run on a loaded CI machine; the writers now keep 1000. On the reader side, a
-realtime reader more than 10 samples behind still loses the oldest (the bare
+Keep-last 10 is not loss-free: in lockstep at most one sample is in flight,
+but a realtime reader more than 10 samples behind loses the oldest (the bare
 1 kHz loop lost 3-8 % of samples while the machine was loaded), which is what
-a controller wants: the freshest state, not a backlog. Every node also waits
-(bounded) for its last samples to be acknowledged before it exits.
+a controller wants: the freshest state, not a backlog. Writers keep 10 too:
+with keep-last 1000 the realtime plant stalled 336 ms (in 2 runs of 2, both
+times after ~1000 samples; not seen in 5 runs with 10; the mechanism inside
+Fast DDS was not isolated), enough to wreck the loop. What a finished node sends
+last must still arrive: every node waits (bounded) for its reliable writers'
+acknowledgements before it exits; without that, a loaded CI machine lost the
+plant's last lockstep state (1 run in 4 under load; 0 in 7 with the wait).
 """
 from __future__ import annotations
 
@@ -95,9 +95,7 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = STATE_QOS
-PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1000,
-                     reliability=ReliabilityPolicy.RELIABLE,
-                     durability=DurabilityPolicy.VOLATILE)
+PUB_QOS = STATE_QOS      # writers: keep-last 10 too (a deep writer history stalls realtime, see above)
 CLOCK_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)

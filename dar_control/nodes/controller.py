@@ -3,8 +3,11 @@
 Subscribes /dar/joint_states and /dar/reference, publishes
 /dar/effort_command and /dar/controller_state. A tick runs when a joint
 state arrives; in lockstep it waits for the reference with the same stamp
-(so the run equals the offline loop), in realtime it uses the latest
-reference. Safety: torque saturated by the core; if the joint states or the
+(so the run equals the offline loop), in realtime it takes the latest
+reference, moved to the state's stamp along its own derivatives
+(trajectory.shift_reference): a planner a few ms late or early would
+otherwise step the error by q̇_d times the lag at every hiccup (measured:
+0.12-0.3° steps of e3 that saturated the torque). Safety: torque saturated by the core; if the joint states or the
 reference are older than ``stale_timeout_s`` (steady clock) the node sends
 zero torque and says so; malformed messages are rejected and counted; the
 last command on exit is zero torque.
@@ -23,6 +26,7 @@ from dar_control.adaptation import READINGS
 from dar_control.model import DualArmModel
 from dar_control.params import N_JOINTS, RobotParams
 from dar_control.recording import layout as L
+from dar_control.trajectory import shift_reference
 
 from .common import PUB_QOS, STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, run_node
 from .params import ParamSpec, declare_parameters
@@ -114,7 +118,8 @@ class ControllerNode(Node):
         if self.lockstep:
             ref = self.refs[s.stamp_ns]
         elif self.refs and self.ref_fresh.fresh:
-            ref = next(reversed(self.refs.values()))
+            stamp = next(reversed(self.refs))
+            ref = shift_reference(*self.refs[stamp], (s.stamp_ns - stamp) * 1e-9)
         else:
             if self.last_stamp is not None:
                 self.go_safe("no fresh reference")

@@ -18,7 +18,7 @@ timestamp is not available.  The analysis aligns by header stamps and
 
 QoS.  Every topic, /clock included, is subscribed RELIABLE, volatile,
 keep-last ``queue_depth`` (1000).  Reliable matches the nodes' publishers
-(``common.PUB_QOS``, keep-last 1000, and ``CLOCK_PUB_QOS``, keep-last 1, for
+(``common.PUB_QOS``, keep-last 10, and ``CLOCK_PUB_QOS``, keep-last 1, for
 /clock: :data:`PUB_QOS`); a BEST_EFFORT publisher cannot match and is not
 recorded.  The reader's depth is the recorder's own slack: with the
 topics' depth 10 (10 ms at 1 kHz) the bench lost 0.6-14 % of 7 x 1 kHz on

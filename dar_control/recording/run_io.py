@@ -74,8 +74,8 @@ from dar_control.recording import layout, msgdefs
 from dar_control.recording.bag import BagWriter, TopicArrays, qos_profile, read_config, read_topic_arrays
 
 _NS = 1_000_000_000
-# as the nodes publish (nodes/common.py: CLOCK_PUB_QOS, PUB_QOS): reliable, volatile, keep-last 1 / 1000
-_QOS = {tp: qos_profile(depth=1 if tp == layout.CLOCK else 1000) for tp in layout.TOPIC_TYPES}
+# as the nodes publish (nodes/common.py: CLOCK_PUB_QOS, PUB_QOS): reliable, volatile, keep-last 1 / 10
+_QOS = {tp: qos_profile(depth=1 if tp == layout.CLOCK else 10) for tp in layout.TOPIC_TYPES}
 
 
 class TruncatedRunWarning(UserWarning):

@@ -13,7 +13,6 @@ a command older than ``stale_timeout_s`` is then replaced by zero torque.
 """
 from __future__ import annotations
 
-import time
 
 import numpy as np
 from rclpy.node import Node
@@ -69,8 +68,9 @@ class PlantNode(Node):
             self.create_timer(1.0 / self.p["rate_hz"], self.on_timer)
         self.get_logger().info(f"{self.steps} steps of {self.dt * 1e3:g} ms, mode = {self.p['mode']}")
 
-    def publish_state(self) -> None:
-        ns = self.k * self.dt_ns if self.lockstep else self.get_clock().now().nanoseconds
+    def publish_state(self, ns: int | None = None) -> None:
+        if ns is None:
+            ns = self.k * self.dt_ns if self.lockstep else self.get_clock().now().nanoseconds
         # the state first: it is on the loop's critical path (plant -> controller
         # -> fault injector -> plant); /clock only feeds the one-step-ahead planner
         self.state_pub.publish(self.state_msg.make(ns, self.plant.q, self.plant.qdot, self.tau))
@@ -117,21 +117,25 @@ class PlantNode(Node):
                 request_stop()
 
     def on_timer(self) -> None:
-        now = time.monotonic()
+        # One clock reading gives both the step and the stamp: the state is
+        # stamped with the instant the physics was advanced to, so stamp
+        # differences equal the plant's steps. (Stamping at publish time, a
+        # separate reading, let preemption between the two put up to ms of
+        # jitter into the controller's dt and made arm 2 chatter.)
+        now = self.get_clock().now().nanoseconds
         if self.t_wall is None or self.cmd_fresh.age_s() == float("inf"):   # braked until the first command
             self.t_wall = now
-            self.publish_state()
+            self.publish_state(now)
             return
-        # the elapsed wall time, so plant time keeps pace with the stamps the
-        # controller and planner see; capped after a VM stall (docs/topics.md)
-        dt = min(now - self.t_wall, 0.05)
+        # the elapsed time, capped after a VM stall (docs/topics.md)
+        dt = min((now - self.t_wall) * 1e-9, 0.05)
         if dt <= 0.0:
             return
         self.t_wall = now
         tau = self.tau if self.cmd_fresh.fresh else np.zeros(N_JOINTS)
         self.plant.step(tau, dt)
         self.k += 1
-        self.publish_state()
+        self.publish_state(now)
         if self.k % 250 == 0:
             self.get_logger().info(f"progress t = {self.plant.t:.3f} s")
         if self.plant.t >= self.steps * self.dt:

@@ -31,8 +31,12 @@ myrio_bridge:
     torque_limit: [0.5, 0.5, 0.5, 0.5]   # |τ| per joint, convention A [N m]; bring-up value,
                                          # raise towards the controller's 5 N m once calibrated
     # ---- feedback (the paper's rig low-pass filters its feedback, Sec. 6.2)
-    position_cutoff_hz: 0.0     # 2nd-order Butterworth on q; 0 = off
-    velocity_cutoff_hz: 50.0    # on the backward-difference velocity; 0 = off
+    feedback_filter: tracking   # tracking: α-β-γ tracker, no lag along the path (default);
+                                # lowpass: the Butterworths below (lag 4.5 ms at 50 Hz)
+    tracking_time_constant_ms: 6.0   # tracker memory; 4.5 more robust to delay, 8 smoother
+    position_cutoff_hz: 50.0    # lowpass: 2nd-order Butterworth on q; 0 = off: raw 4096-count
+                                # steps make the controller chatter (docs/hardware_bringup.md)
+    velocity_cutoff_hz: 50.0    # lowpass: on the backward-difference velocity; 0 = off
     # ---- diagnostics
     status_rate_hz: 10.0        # /dar/bridge_status
     log_period_s: 5.0           # one summary log line this often (state changes at once)

@@ -79,3 +79,61 @@ class VelocityEstimator:
         raw = np.zeros_like(q) if self._prev is None else (q - self._prev) / dt
         self._prev = q.copy()
         return self._lp.step(raw)
+
+
+class TrackingFilter:
+    """Position and velocity from quantised positions with no steady-state lag
+    on a constant-acceleration motion: the critically damped α-β-γ (g-h-k)
+    tracker, the steady-state fading-memory filter of E. Brookner,
+    *Tracking and Kalman Filtering Made Easy* (Wiley 1998), §1.3:
+
+        g = 1 − θ³,  h = 1.5 (1 − θ)² (1 + θ),  k = 0.5 (1 − θ)³,
+        θ = exp(−dt / time_constant)
+
+    predict x⁻ = x + v dt + a dt²/2, v⁻ = v + a dt; correct with r = z − x⁻:
+    x = x⁻ + g r, v = v⁻ + h r / dt, a = a + 2 k r / dt².
+
+    A Butterworth low-pass of the same smoothing lags a moving joint by its
+    group delay (√2 / ω_c = 4.5 ms at 50 Hz), which the control loop sees as
+    extra dead time; this filter's estimate is unbiased along the path.
+    ``step`` accepts a varying ``dt`` (the gains follow it).
+    """
+
+    def __init__(self, n: int, time_constant_s: float, dt: float):
+        self.n = int(n)
+        self.dt = v.positive("dt", dt)
+        self.time_constant_s = v.positive("time_constant_s", time_constant_s)
+        self._gains_dt = None
+        self.reset()
+
+    def reset(self) -> None:
+        self._x = np.zeros(self.n)
+        self._v = np.zeros(self.n)
+        self._a = np.zeros(self.n)
+        self._primed = False
+
+    def _gains(self, dt: float) -> tuple[float, float, float]:
+        if dt != self._gains_dt:
+            th = math.exp(-dt / self.time_constant_s)
+            self._g = (1.0 - th**3, 1.5 * (1.0 - th) ** 2 * (1.0 + th), 0.5 * (1.0 - th) ** 3)
+            self._gains_dt = dt
+        return self._g
+
+    def step(self, z, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(position, velocity) estimates after the measurement ``z`` (n,)."""
+        z = np.asarray(z, dtype=float)
+        if not self._primed:               # at rest where first seen
+            self._x[:] = z
+            self._v.fill(0.0)
+            self._a.fill(0.0)
+            self._primed = True
+            return self._x.copy(), self._v.copy()
+        dt = self.dt if dt is None else v.positive("dt", dt)
+        g, h, k = self._gains(dt)
+        xp = self._x + dt * (self._v + 0.5 * dt * self._a)
+        vp = self._v + dt * self._a
+        r = z - xp
+        self._x = xp + g * r
+        self._v = vp + (h / dt) * r
+        self._a = self._a + (2.0 * k / (dt * dt)) * r
+        return self._x.copy(), self._v.copy()

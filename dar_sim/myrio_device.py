@@ -187,11 +187,16 @@ class DeviceSession:
     def overrun(self) -> None:
         self._overrun = True
 
-    def tick(self, now: float, encoders: tuple[int, ...]) -> list[bytes]:
+    def tick(self, now: float, encoders: tuple[int, ...] | None, sample_time: float | None = None) -> list[bytes]:
         """One loop tick after the input was drained: idle flush, watchdog,
-        STATE when due, HEARTBEAT every 100 ms. Returns the frames to send."""
+        STATE when due, HEARTBEAT every 100 ms. Returns the frames to send.
+
+        ``encoders`` were latched at ``sample_time`` (default ``now``, same
+        clock): the STATE's t_us is that instant, as the FPGA's sample clock
+        would stamp it, not the (jittery) moment the loop got to send it.
+        ``encoders=None``: no new sample this tick (timers only)."""
         if self.t0 is None:
-            self.t0 = now
+            self.t0 = now if sample_time is None else min(now, sample_time)
         if self.decoder.pending and now - self._last_byte >= _IDLE_FLUSH_S:
             for frame in self.decoder.flush():
                 self._handle(frame, now)
@@ -201,8 +206,8 @@ class DeviceSession:
             self.watchdog_latched = True
             self.watchdog_trip_time = now
             self.counts["watchdog_trips"] += 1
-        t_us = int((now - self.t0) * 1e6) & 0xFFFF_FFFF
-        if self.configured:
+        t_us = int(max((now if sample_time is None else sample_time) - self.t0, 0.0) * 1e6) & 0xFFFF_FFFF
+        if self.configured and encoders is not None:
             if self._ticks % (self.loop_hz // self.config.state_rate_hz) == 0:
                 self._send(P.State(t_us, encoders, self.status, self.last_cmd_seq))
                 self.counts["states"] += 1

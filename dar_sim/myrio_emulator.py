@@ -394,9 +394,15 @@ class MyrioEmulator:
                 self.device.overrun()
                 plant_wall = now - period
                 steps = 1
-            self._advance_plant(steps)
-            plant_wall += steps * period
-            for frame in self.device.tick(now, self.encoders()):
+            # one STATE per physics step, stamped with the instant it samples:
+            # stamps and counts stay consistent when the loop wakes late (2 steps)
+            # or early (none), so the bridge's Δq/Δt and the controller's dt do too
+            frames = [] if steps else self.device.tick(now, None)
+            for _ in range(steps):
+                self._advance_plant(1)
+                plant_wall += period
+                frames += self.device.tick(now, self.encoders(), plant_wall)
+            for frame in frames:
                 self.faults.outgoing(frame, now)
             out = self.faults.due(now)
             if out and not self.unplugged_until:

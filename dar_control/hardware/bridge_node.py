@@ -34,7 +34,7 @@ from dar_control.errors import ConfigError
 from dar_control.hardware import protocol as P
 from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NODE_NAME, Actuator, Backoff,
                                               LinkState, actuator_from_params)
-from dar_control.hardware.session import HostSession, SessionConfig
+from dar_control.hardware.session import FEEDBACK_FILTERS, HostSession, SessionConfig
 from dar_control.hardware.transport import SerialLink
 from dar_control.nodes.common import (COMMAND_QOS, EXIT_ERROR, JOINT_NAMES, PUB_QOS, TOPICS, RejectCounter,
                                       float_array_msg, joint_state_msg, request_stop, run_node,
@@ -68,8 +68,12 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("estop", False, "latch the myRIO e-stop (clear: estop false, then enabled false->true)"),
     ParamSpec("rearm_after_watchdog", True, "clear a WATCHDOG latch automatically while enabled", **_RO),
     ParamSpec("torque_limit", [5.0] * 4, "|torque| limit per joint, convention A [N m]", range=(0.0, 100.0), **_4),
-    ParamSpec("position_cutoff_hz", 0.0, "low-pass cut-off on q, 0 = off [Hz]", range=(0.0, 1e5), **_RO),
-    ParamSpec("velocity_cutoff_hz", 50.0, "low-pass cut-off on the velocity estimate, 0 = off [Hz]",
+    ParamSpec("feedback_filter", "tracking", "counts -> (q, qdot): tracking (alpha-beta-gamma, no lag on the "
+              "path) or lowpass (Butterworth, lags 4.5 ms at 50 Hz)", choices=list(FEEDBACK_FILTERS), **_RO),
+    ParamSpec("tracking_time_constant_ms", 6.0, "memory of the tracking filter (longer: smoother, less robust "
+              "to loop delay) [ms]", range=(0.5, 100.0), **_RO),
+    ParamSpec("position_cutoff_hz", 50.0, "lowpass filter: cut-off on q, 0 = off (raw counts chatter) [Hz]", range=(0.0, 1e5), **_RO),
+    ParamSpec("velocity_cutoff_hz", 50.0, "lowpass filter: cut-off on the velocity estimate, 0 = off [Hz]",
               range=(0.0, 1e5), **_RO),
     ParamSpec("status_rate_hz", 10.0, "rate of /dar/bridge_status [Hz]", range=(0.1, 1000.0), **_RO),
     ParamSpec("log_period_s", 5.0, "period of the summary log line [s]", range=(0.1, 3600.0), **_RO),
@@ -128,6 +132,7 @@ class MyrioBridgeNode(Node):
                                   p["state_rate_hz"]),
                 stale_ms=p["stale_ms"], link_timeout_ms=p["link_timeout_ms"],
                 handshake_timeout_ms=p["handshake_timeout_ms"], command_timeout_ms=p["command_timeout_ms"],
+                feedback_filter=p["feedback_filter"], tracking_time_constant_ms=p["tracking_time_constant_ms"],
                 position_cutoff_hz=p["position_cutoff_hz"], velocity_cutoff_hz=p["velocity_cutoff_hz"],
                 rearm_after_watchdog=p["rearm_after_watchdog"]),
                 _actuator(p), on_sample=self._on_sample, on_event=self._on_event)

@@ -31,7 +31,7 @@ import numpy as np
 
 from .. import validate as v
 from ..errors import ConfigError
-from ..filters import LowPass, VelocityEstimator
+from ..filters import LowPass, TrackingFilter, VelocityEstimator
 from . import protocol as P
 from .bridge_core import N, Actuator, ClockSync, LinkState
 
@@ -41,6 +41,13 @@ _ENABLED = int(P.StatusFlags.ENABLED)
 _WATCHDOG = int(P.StatusFlags.WATCHDOG)
 _LATCHES = int(P.StatusFlags.WATCHDOG | P.StatusFlags.ESTOP)
 _CLEAR = int(P.CommandFlags.CLEAR_FAULTS)
+
+
+#: How the bridge turns encoder counts into (q, q̇): ``tracking`` (the default;
+#: filters.TrackingFilter, unbiased along the path) or ``lowpass`` (Butterworth
+#: on q and on the backward difference: the paper's kind of filter, which lags
+#: 4.5 ms at 50 Hz; through the emulator it made the loop diverge).
+FEEDBACK_FILTERS = ("tracking", "lowpass")
 
 
 @dataclass(frozen=True)
@@ -56,7 +63,9 @@ class SessionConfig:
     keepalive_ms: float = 10.0             # re-send the command at least this often while driving
     idle_command_ms: float = 20.0          # disable commands this often while not driving
     heartbeat_ms: float = P.HEARTBEAT_PERIOD_MS
-    position_cutoff_hz: float = 0.0        # 0: no low-pass on q
+    feedback_filter: str = "tracking"      # tracking (α-β-γ, no lag) | lowpass (Butterworth, the paper's)
+    tracking_time_constant_ms: float = 6.0 # memory of the tracking filter
+    position_cutoff_hz: float = 50.0       # lowpass: 0 = no low-pass on q
     velocity_cutoff_hz: float = 50.0       # 0: raw backward difference
     rearm_after_watchdog: bool = True      # clear a WATCHDOG latch by itself while enabled
 
@@ -68,6 +77,8 @@ class SessionConfig:
                 v.positive(f.name, getattr(self, f.name))
         for name in ("position_cutoff_hz", "velocity_cutoff_hz"):
             v.in_range(name, getattr(self, name), 0.0, None)
+        if self.feedback_filter not in FEEDBACK_FILTERS:
+            raise ConfigError(f"feedback_filter = {self.feedback_filter!r} is unknown; allowed {list(FEEDBACK_FILTERS)}")
         if self.stale_ms >= self.link_timeout_ms:
             raise ConfigError(f"stale_ms = {self.stale_ms} must be below link_timeout_ms = {self.link_timeout_ms}")
 
@@ -106,6 +117,7 @@ class HostSession:
                  on_sample: Any = None, on_event: Any = None):
         self.config = config or SessionConfig()
         self.actuator = actuator or Actuator()
+        self._track = None                     # set by the handshake, with the filters
         self._on_sample = on_sample
         self._on_event = on_event
         self.callback_errors = 0
@@ -286,6 +298,8 @@ class HostSession:
             return math.inf if hz <= 0 else min(hz, nyq)
         self._lp = LowPass(N, cut(self.config.position_cutoff_hz), dt)
         self._vel = VelocityEstimator(N, cut(self.config.velocity_cutoff_hz), dt)
+        self._track = (TrackingFilter(N, self.config.tracking_time_constant_ms * 1e-3, dt)
+                       if self.config.feedback_filter == "tracking" else None)
         self._dt_nominal = dt
         self._lost_total += self.rx_seq.lost
         self.rx_seq.reset()
@@ -354,9 +368,14 @@ class HostSession:
         if self.stale:
             self._lp.reset()
             self._vel.reset()
+            if self._track is not None:
+                self._track.reset()
         q_raw = self.actuator.calibration.counts_to_q(st.encoders)
-        qd = self._vel.step(q_raw, dt)
-        q = self._lp.step(q_raw)
+        if self._track is not None:
+            q, qd = self._track.step(q_raw, dt)
+        else:
+            qd = self._vel.step(q_raw, dt)
+            q = self._lp.step(q_raw)
         self._qdot = qd
         self._last_state = now
         self.counts["states"] += 1

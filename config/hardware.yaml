@@ -31,9 +31,12 @@ myrio_bridge:
     torque_limit: [0.5, 0.5, 0.5, 0.5]   # |τ| per joint, convention A [N m]; bring-up value,
                                          # raise towards the controller's 5 N m once calibrated
     # ---- feedback (the paper's rig low-pass filters its feedback, Sec. 6.2)
-    feedback_filter: tracking   # tracking: α-β-γ tracker, no lag along the path (default);
-                                # lowpass: the Butterworths below (lag 4.5 ms at 50 Hz)
-    tracking_time_constant_ms: 6.0   # tracker memory; 4.5 more robust to delay, 8 smoother
+    feedback_filter: observer   # observer: α-β-γ tracker predicting with the nominal model under
+                                # the applied torque (default); tracking: the same without the
+                                # model; lowpass: the Butterworths below (lag 4.5 ms at 50 Hz)
+    observer_time_constant_ms: 20.0  # observer memory
+    tracking_time_constant_ms: 6.0   # model-free tracker memory; 4.5 more robust to delay, 8 smoother
+    params_file: ""             # scenario whose robot section is the observer's model ('' = paper.yaml)
     position_cutoff_hz: 50.0    # lowpass: 2nd-order Butterworth on q; 0 = off: raw 4096-count
                                 # steps make the controller chatter (docs/hardware_bringup.md)
     velocity_cutoff_hz: 50.0    # lowpass: on the backward-difference velocity; 0 = off

@@ -97,6 +97,14 @@ class TrackingFilter:
     group delay (√2 / ω_c = 4.5 ms at 50 Hz), which the control loop sees as
     extra dead time; this filter's estimate is unbiased along the path.
     ``step`` accepts a varying ``dt`` (the gains follow it).
+
+    With ``accel`` (the acceleration a model predicts from the torque being
+    applied, e.g. M⁻¹(τ − C q̇ − G)) the filter is an observer: the predictor
+    uses accel + a, and ``a`` becomes the acceleration the model misses
+    (object, friction, faults). The prediction then carries the motion, so a
+    longer memory (smoother estimate) costs no lag: on 4096-count encoders
+    with 4-8 ms of loop delay it kept the paper's scenario at the ideal
+    sensor's errors where the model-free filter diverged (docs/hardware_bringup.md).
     """
 
     def __init__(self, n: int, time_constant_s: float, dt: float):
@@ -119,8 +127,17 @@ class TrackingFilter:
             self._gains_dt = dt
         return self._g
 
-    def step(self, z, dt: float | None = None) -> tuple[np.ndarray, np.ndarray]:
-        """(position, velocity) estimates after the measurement ``z`` (n,)."""
+    @property
+    def velocity(self) -> np.ndarray:
+        return self._v
+
+    @property
+    def position(self) -> np.ndarray:
+        return self._x
+
+    def step(self, z, dt: float | None = None, accel=None) -> tuple[np.ndarray, np.ndarray]:
+        """(position, velocity) estimates after the measurement ``z`` (n,);
+        ``accel`` (n,): the model's acceleration over the last step, or None."""
         z = np.asarray(z, dtype=float)
         if not self._primed:               # at rest where first seen
             self._x[:] = z
@@ -130,8 +147,9 @@ class TrackingFilter:
             return self._x.copy(), self._v.copy()
         dt = self.dt if dt is None else v.positive("dt", dt)
         g, h, k = self._gains(dt)
-        xp = self._x + dt * (self._v + 0.5 * dt * self._a)
-        vp = self._v + dt * self._a
+        a = self._a if accel is None else self._a + np.asarray(accel, dtype=float)
+        xp = self._x + dt * (self._v + 0.5 * dt * a)
+        vp = self._v + dt * a
         r = z - xp
         self._x = xp + g * r
         self._v = vp + (h / dt) * r

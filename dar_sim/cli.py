@@ -36,7 +36,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive (default: %(default)s)")
     p.add_argument("--alpha", type=float, default=None, help="fractional order of the surface, (0, 1) (default: 0.95)")
     p.add_argument("--adaptation", choices=[r for r in READINGS if r != "none"], default=None,
-                   help="reading of the adaptation law (54) (default: derivative)")
+                   help="reading of the adaptation law (54) (default: the scenario's, derivative_integral; "
+                        "docs/paper_readings.md)")
     p.add_argument("--faults", default="paper", metavar="{paper,none,FILE}",
                    help="actuator faults: the paper's (eq. 63-64), none, or a YAML file (default: %(default)s)")
     p.add_argument("--kappa", type=float, default=None, help="scale of the paper's phi1 [N m] (default: 0.01)")

@@ -360,3 +360,19 @@ class RosEnv:
             for ctx in self._contexts:
                 rclpy.try_shutdown(context=ctx)
         self._lease.release()
+
+
+def cpu_times() -> list[int]:
+    """The aggregate ``cpu`` line of /proc/stat (user nice system idle iowait irq softirq steal ...)."""
+    with open("/proc/stat") as f:
+        return [int(x) for x in f.readline().split()[1:]]
+
+
+def steal_fraction(before: Sequence[int], after: Sequence[int]) -> float:
+    """Share of CPU time the hypervisor took between two :func:`cpu_times`.
+    A realtime test judges the loop only when this is small: at 24-33 %
+    steal (measured here while the host was busy) the 1 kHz graph of 6-7
+    processes on 2 cores fell behind by 8-600 ms, code unchanged."""
+    d = [b - a for a, b in zip(before, after)]
+    total = sum(d[:8])
+    return d[7] / total if total > 0 else 0.0

@@ -175,20 +175,24 @@ def test_backoff_doubles_to_its_cap_and_resets():
         Backoff(1.0, 0.5)
 
 
-def test_clock_sync_removes_jitter_and_never_runs_ahead():
+def test_clock_sync_removes_jitter_and_slews_never_steps():
     rng = np.random.default_rng(1)
     cs = ClockSync(drift_ppm=0.0)
     offset = 5_000_000_000
-    stamps = []
+    stamps, devs = [], []
     for k in range(2000):
         dev_us = k * 1000
-        host = dev_us * 1000 + offset + 50_000 + int(rng.exponential(200_000))   # ≥ 50 µs in buffers
-        s = cs.update(dev_us, host)
-        assert s <= host
-        stamps.append(s - dev_us * 1000)
-    # after a while the offset is the least delay seen: constant, within the jitter floor
-    assert np.ptp(stamps[500:]) < 20_000
-    assert stamps[-1] - offset == pytest.approx(50_000, abs=20_000)
+        # ≥ 50 µs in buffers; the first samples waited 7 ms more (a start-up backlog)
+        host = dev_us * 1000 + offset + 50_000 + int(rng.exponential(200_000)) + (7_000_000 if k < 5 else 0)
+        stamps.append(cs.update(dev_us, host))
+        devs.append(dev_us * 1000)
+    d_stamp, d_dev = np.diff(stamps), np.diff(devs)
+    assert np.all(d_stamp > 0)                                  # never backwards
+    assert np.all(np.abs(d_stamp / d_dev - 1.0) <= cs.slew + 1e-9)   # slewed, never stepped
+    off = np.array(stamps) - np.array(devs)
+    # after the slew, the offset is the least delay seen: constant, within the jitter floor
+    assert np.ptp(off[1500:]) < 20_000
+    assert off[-1] - offset == pytest.approx(50_000, abs=20_000)
 
 
 # ------------------------------------------------------------ host session against the device

@@ -14,7 +14,7 @@ from dar_control.nodes.common import STATE_QOS, joint_state_msg
 from dar_control.recording import layout as L
 from dar_sim.offline import run_offline
 from dar_sim.scenario import RunOptions, build_scenario
-from ros_harness import wait_until
+from ros_harness import cpu_times, steal_fraction, wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -189,10 +189,14 @@ def test_realtime_session_tracks_phase_one(ros_env, tmp_path):
 
     out = tmp_path / "m.json"
     env = {k: v for k, v in ros_env.env.items() if k != "ROS_DOMAIN_ID"}
+    before = cpu_times()
     p = subprocess.run([console_script("dar-sim"), "--mode", "realtime", "--duration", "2.5", "--record",
                         str(tmp_path / "bag"), "--metrics-json", str(out), "--no-progress"],
                        env=env, capture_output=True, text=True, timeout=300)
+    steal = steal_fraction(before, cpu_times())
     assert p.returncode == 0, p.stdout + p.stderr
+    if steal > 0.10:
+        pytest.skip(f"the hypervisor took {steal:.0%} of the CPU during the run: no realtime verdict")
     m = json.loads(out.read_text())
     # offline: 0.07 deg; a start race or a stall gives 10-60 deg (loose for VM stalls)
     assert max(m["phases"]["phase1"]["max_error_deg"]) < 1.0, m["phases"]["phase1"]

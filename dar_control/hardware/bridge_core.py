@@ -298,14 +298,21 @@ class Backoff:
 class ClockSync:
     """Map the myRIO clock (unwrapped µs) to host time [ns].
 
-    The offset host − device is tracked as its running minimum (the sample
-    that waited least in buffers), allowed to grow by ``drift_ppm`` of the
-    elapsed device time so a slowly drifting clock is followed. Stamps are
-    jitter-free and never later than the receive time.
+    The offset host − device tends to its running minimum (the sample that
+    waited least in buffers), allowed to grow by ``drift_ppm`` of the elapsed
+    device time so a slowly drifting clock is followed. A smaller offset is
+    slewed in at ``slew`` of the elapsed device time, never stepped: stamp
+    differences stay within [1 − slew, 1 + drift] of the device's, and
+    stamps never go backwards. (Stepping to each new minimum made the bridge's
+    stamps jump back by up to 7 ms once a sample came through faster than the
+    first ones: the controller rejected those states and its dt jumped.)
+    Until the first correction is slewed in, a stamp may lie later than the
+    receive time by the first samples' extra delay.
     """
 
-    def __init__(self, drift_ppm: float = 200.0):
+    def __init__(self, drift_ppm: float = 200.0, slew: float = 0.01):
         self.drift = v.in_range("drift_ppm", drift_ppm, 0.0, 1e5) * 1e-6
+        self.slew = v.in_range("slew", slew, 0.0, 0.5, lo_open=True)
         self.reset()
 
     def reset(self) -> None:
@@ -318,7 +325,8 @@ class ClockSync:
         if self.offset_ns is None:
             self.offset_ns = cand
         else:
-            self.offset_ns = min(self.offset_ns + self.drift * max(dev_ns - self._last_dev_ns, 0), cand)
+            elapsed = max(dev_ns - self._last_dev_ns, 0)
+            self.offset_ns = min(self.offset_ns + self.drift * elapsed, max(cand, self.offset_ns - self.slew * elapsed))
         self._last_dev_ns = dev_ns
         return int(dev_ns + self.offset_ns)
 

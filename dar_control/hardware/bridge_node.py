@@ -26,11 +26,16 @@ import math
 import time
 from typing import Any
 
+import numpy as np
+
 from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import ConfigError
+from dar_control.model import DualArmModel
+from dar_control.nodes.shared import scenario_data
+from dar_control.params import RobotParams
 from dar_control.hardware import protocol as P
 from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NODE_NAME, Actuator, Backoff,
                                               LinkState, actuator_from_params)
@@ -68,10 +73,14 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("estop", False, "latch the myRIO e-stop (clear: estop false, then enabled false->true)"),
     ParamSpec("rearm_after_watchdog", True, "clear a WATCHDOG latch automatically while enabled", **_RO),
     ParamSpec("torque_limit", [5.0] * 4, "|torque| limit per joint, convention A [N m]", range=(0.0, 100.0), **_4),
-    ParamSpec("feedback_filter", "tracking", "counts -> (q, qdot): tracking (alpha-beta-gamma, no lag on the "
-              "path) or lowpass (Butterworth, lags 4.5 ms at 50 Hz)", choices=list(FEEDBACK_FILTERS), **_RO),
-    ParamSpec("tracking_time_constant_ms", 6.0, "memory of the tracking filter (longer: smoother, less robust "
-              "to loop delay) [ms]", range=(0.5, 100.0), **_RO),
+    ParamSpec("feedback_filter", "observer", "counts -> (q, qdot): observer (tracking filter driven by the "
+              "nominal model under the applied torque), tracking (no model) or lowpass (Butterworth, lags "
+              "4.5 ms at 50 Hz)", choices=list(FEEDBACK_FILTERS), **_RO),
+    ParamSpec("observer_time_constant_ms", 20.0, "memory of the observer [ms]", range=(0.5, 1000.0), **_RO),
+    ParamSpec("tracking_time_constant_ms", 6.0, "memory of the model-free tracking filter (longer: smoother, "
+              "less robust to loop delay) [ms]", range=(0.5, 100.0), **_RO),
+    ParamSpec("params_file", "", "scenario YAML whose robot section is the observer's nominal model "
+              "('' = the packaged config/paper.yaml)", **_RO),
     ParamSpec("position_cutoff_hz", 50.0, "lowpass filter: cut-off on q, 0 = off (raw counts chatter) [Hz]", range=(0.0, 1e5), **_RO),
     ParamSpec("velocity_cutoff_hz", 50.0, "lowpass filter: cut-off on the velocity estimate, 0 = off [Hz]",
               range=(0.0, 1e5), **_RO),
@@ -121,6 +130,14 @@ def _actuator(p: Any) -> Actuator:
                                  if k.startswith(("calibration.", "torque_map.")) or k == "torque_limit"})
 
 
+def _nominal_dynamics(params_file: str) -> Any:
+    """(q, q̇, τ) -> q̈ of the scenario's nominal robot (no object: the observer's
+    bias state takes the object, friction and the rest)."""
+    model = DualArmModel(RobotParams.from_dict(scenario_data(params_file)["robot"]))
+    model.forward_dynamics(np.array(model.robot.q0, dtype=float), np.zeros(4), np.zeros(4))   # load the kernel now
+    return model.forward_dynamics
+
+
 class MyrioBridgeNode(Node):
     def __init__(self, **kwargs: Any):
         super().__init__(NODE_NAME, **kwargs)
@@ -132,10 +149,12 @@ class MyrioBridgeNode(Node):
                                   p["state_rate_hz"]),
                 stale_ms=p["stale_ms"], link_timeout_ms=p["link_timeout_ms"],
                 handshake_timeout_ms=p["handshake_timeout_ms"], command_timeout_ms=p["command_timeout_ms"],
-                feedback_filter=p["feedback_filter"], tracking_time_constant_ms=p["tracking_time_constant_ms"],
+                feedback_filter=p["feedback_filter"], observer_time_constant_ms=p["observer_time_constant_ms"],
+                tracking_time_constant_ms=p["tracking_time_constant_ms"],
                 position_cutoff_hz=p["position_cutoff_hz"], velocity_cutoff_hz=p["velocity_cutoff_hz"],
                 rearm_after_watchdog=p["rearm_after_watchdog"]),
-                _actuator(p), on_sample=self._on_sample, on_event=self._on_event)
+                _actuator(p), on_sample=self._on_sample, on_event=self._on_event,
+                accel_model=_nominal_dynamics(p["params_file"]) if p["feedback_filter"] == "observer" else None)
         except ValueError as err:
             raise ConfigError(f"node '{NODE_NAME}': {err}") from None
         if len(set(p["calibration.counts_per_rev"].tolist())) > 1:

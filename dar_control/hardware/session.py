@@ -43,11 +43,14 @@ _LATCHES = int(P.StatusFlags.WATCHDOG | P.StatusFlags.ESTOP)
 _CLEAR = int(P.CommandFlags.CLEAR_FAULTS)
 
 
-#: How the bridge turns encoder counts into (q, q̇): ``tracking`` (the default;
-#: filters.TrackingFilter, unbiased along the path) or ``lowpass`` (Butterworth
-#: on q and on the backward difference: the paper's kind of filter, which lags
-#: 4.5 ms at 50 Hz; through the emulator it made the loop diverge).
-FEEDBACK_FILTERS = ("tracking", "lowpass")
+#: How the bridge turns encoder counts into (q, q̇):
+#: ``observer`` (the default): filters.TrackingFilter driven by the nominal
+#: model's acceleration under the torque being applied (needs ``accel_model``);
+#: ``tracking``: the same filter without a model (no lag, noisier at the same
+#: robustness); ``lowpass``: Butterworth on q and on the backward difference,
+#: the paper's kind of filter, which lags 4.5 ms at 50 Hz (through the
+#: emulator it made the loop diverge). docs/hardware_bringup.md has the figures.
+FEEDBACK_FILTERS = ("observer", "tracking", "lowpass")
 
 
 @dataclass(frozen=True)
@@ -63,8 +66,9 @@ class SessionConfig:
     keepalive_ms: float = 10.0             # re-send the command at least this often while driving
     idle_command_ms: float = 20.0          # disable commands this often while not driving
     heartbeat_ms: float = P.HEARTBEAT_PERIOD_MS
-    feedback_filter: str = "tracking"      # tracking (α-β-γ, no lag) | lowpass (Butterworth, the paper's)
-    tracking_time_constant_ms: float = 6.0 # memory of the tracking filter
+    feedback_filter: str = "observer"      # FEEDBACK_FILTERS
+    observer_time_constant_ms: float = 20.0    # memory of the observer
+    tracking_time_constant_ms: float = 6.0     # memory of the model-free tracking filter
     position_cutoff_hz: float = 50.0       # lowpass: 0 = no low-pass on q
     velocity_cutoff_hz: float = 50.0       # 0: raw backward difference
     rearm_after_watchdog: bool = True      # clear a WATCHDOG latch by itself while enabled
@@ -114,9 +118,12 @@ class HostSession:
     """
 
     def __init__(self, config: SessionConfig | None = None, actuator: Actuator | None = None,
-                 on_sample: Any = None, on_event: Any = None):
+                 on_sample: Any = None, on_event: Any = None, accel_model: Any = None):
         self.config = config or SessionConfig()
         self.actuator = actuator or Actuator()
+        # (q, q̇, τ) -> q̈ [rad/s²], convention A: the observer's predictor
+        # (feedback_filter 'observer'; without one it is the model-free tracker)
+        self._accel_model = accel_model
         self._track = None                     # set by the handshake, with the filters
         self._on_sample = on_sample
         self._on_event = on_event
@@ -128,6 +135,8 @@ class HostSession:
         self._tx_seq = 0
         self._out: list[bytes] = []
         self._tx_times: dict[int, int] = {}
+        self._tx_applied: dict[int, np.ndarray] = {}   # seq -> the torque that command drives [N m]
+        self._device_applied = np.zeros(N)             # the torque of the last command the myRIO took
         self._tx_order: deque[int] = deque()
         self.enabled = False
         self.estop = False
@@ -298,8 +307,9 @@ class HostSession:
             return math.inf if hz <= 0 else min(hz, nyq)
         self._lp = LowPass(N, cut(self.config.position_cutoff_hz), dt)
         self._vel = VelocityEstimator(N, cut(self.config.velocity_cutoff_hz), dt)
-        self._track = (TrackingFilter(N, self.config.tracking_time_constant_ms * 1e-3, dt)
-                       if self.config.feedback_filter == "tracking" else None)
+        kind = self.config.feedback_filter
+        tc = self.config.observer_time_constant_ms if kind == "observer" else self.config.tracking_time_constant_ms
+        self._track = TrackingFilter(N, tc * 1e-3, dt) if kind != "lowpass" else None
         self._dt_nominal = dt
         self._lost_total += self.rx_seq.lost
         self.rx_seq.reset()
@@ -358,6 +368,7 @@ class HostSession:
         if st.last_cmd_seq != self._last_cmd_seq:
             self._last_cmd_seq = st.last_cmd_seq
             t_tx = self._tx_times.pop(st.last_cmd_seq, None)
+            self._device_applied = self._tx_applied.get(st.last_cmd_seq, self._device_applied)
             if t_tx is not None:
                 self._win["rtt"].append((now - t_tx) / 1000.0)
         t_us = self._unwrap.update(st.t_us)
@@ -372,7 +383,16 @@ class HostSession:
                 self._track.reset()
         q_raw = self.actuator.calibration.counts_to_q(st.encoders)
         if self._track is not None:
-            q, qd = self._track.step(q_raw, dt)
+            # the model only while the outputs drive the arms: disabled, they are
+            # held by brakes and gears the model does not know (it would have
+            # the observer learn "gravity is cancelled" and carry that into the
+            # first enabled steps: measured, a 0.23 rad/s phantom velocity).
+            # The torque is that of the command this STATE acknowledges (what
+            # the myRIO drove while it sampled), not the one sent last.
+            accel = None
+            if self._accel_model is not None and not self.stale and status & _ENABLED:
+                accel = self._accel_model(self._track.position, self._track.velocity, self._device_applied)
+            q, qd = self._track.step(q_raw, dt, accel)
         else:
             qd = self._vel.step(q_raw, dt)
             q = self._lp.step(q_raw)
@@ -469,9 +489,12 @@ class HostSession:
         self.counts["commands"] += 1
         self._win["commands"] += 1
         self._tx_times[seq] = now
+        self._tx_applied[seq] = applied
         self._tx_order.append(seq)
         while len(self._tx_order) > 256:
-            self._tx_times.pop(self._tx_order.popleft(), None)
+            old = self._tx_order.popleft()
+            self._tx_times.pop(old, None)
+            self._tx_applied.pop(old, None)
 
     def _update_state(self, now: int, force: LinkState | None = None) -> None:
         if force is not None:

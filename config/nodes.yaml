@@ -17,7 +17,8 @@ trajectory_planner:
     mode: lockstep
     params_file: ""
     arc_angle_deg: 0.0             # 0: the scenario's (45 deg)
-    rate_hz: 1000.0                # realtime reference rate [Hz]
+    rate_hz: 250.0                 # realtime reference rate [Hz]: the controller moves the latest
+                                   # point to each state's stamp (4 ms: < 2.4e-7 rad)
 fault_injector:
   ros__parameters:
     mode: lockstep

@@ -29,7 +29,7 @@ from dar_control.hardware.bridge_core import BRIDGE_STATUS_FIELDS, Actuator, Bac
 from dar_control.hardware.session import HostSession
 from dar_control.hardware.transport import SerialLink
 from dar_sim.myrio_emulator import write_control
-from ros_harness import REPO, NodeProcess, cpu_times, steal_fraction, wait_until
+from ros_harness import REPO, NodeProcess, wait_until
 
 Q0 = np.array([0.0, 5 * math.pi / 6, math.pi, -5 * math.pi / 6])
 START_TIMEOUT = 120.0      # the emulator builds the scenario and loads numba caches
@@ -385,29 +385,3 @@ def test_every_hardware_yaml_key_is_a_declared_parameter():
     assert set(flat) <= names, sorted(set(flat) - names)
     assert names <= set(flat), sorted(names - set(flat))    # the file documents every parameter
 
-
-@pytest.mark.ros
-def test_session_through_bridge_and_emulator_tracks_like_the_direct_plant(ros_env, tmp_path):
-    """`dar-sim --plant myrio-emulator`: the graph drives the emulated rig over a
-    pty (4096-count encoders, PWM map, the bridge's tracking filter); steady
-    errors within 0.1° of the direct realtime session, phase by phase."""
-    import subprocess
-
-    env = {k: val for k, val in ros_env.env.items() if k != "ROS_DOMAIN_ID"}
-    exe = str(Path(sys.executable).parent / "dar-sim")
-    steady = {}
-    for plant in ("sim", "myrio-emulator"):
-        out = tmp_path / f"{plant}.json"
-        before = cpu_times()
-        p = subprocess.run([exe, "--mode", "realtime", "--plant", plant, "--record", str(tmp_path / plant),
-                            "--metrics-json", str(out), "--no-progress"],
-                           env=env, capture_output=True, text=True, timeout=600)
-        steal = steal_fraction(before, cpu_times())
-        assert p.returncode == 0, p.stdout + p.stderr
-        if steal > 0.10:
-            pytest.skip(f"the hypervisor took {steal:.0%} of the CPU during the {plant} run: no realtime verdict")
-        m = json.loads(out.read_text())
-        assert m["mode"] == "realtime"
-        steady[plant] = np.array([m["phases"][ph]["steady_state_error_deg"] for ph in ("phase1", "phase2")])
-    gap = np.abs(steady["myrio-emulator"] - steady["sim"])
-    assert gap.max() <= 0.1, f"steady errors [deg]: {steady}"

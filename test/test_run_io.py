@@ -231,3 +231,27 @@ def test_run_io_imports_without_rclpy(tmp_path):
             f"p = write_run(RunData(t=t, q=z, q_ref=z, torque_cmd=z), {str(tmp_path / 'r')!r}, config={{}})\n"
             "assert load_run(p).n_samples == 3\n")
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO, timeout=60)
+
+
+def test_realtime_reference_is_the_last_received_moved_to_each_state():
+    """Realtime bags: a 250 Hz reference against 1 kHz states. Each state gets the
+    point received last before it, moved to its stamp (what the controller used);
+    on a constant-acceleration path that is exact."""
+    from dar_control.recording.run_io import _reference_at_states
+
+    def path(t):
+        return 0.3 + 0.8 * t + 0.5 * 2.0 * t**2, 0.8 + 2.0 * t, np.full_like(t, 2.0)
+
+    ms = 1_000_000
+    stamp = np.arange(100, 1100) * ms                       # states at 1 kHz
+    log = stamp + 300_000                                   # received 0.3 ms after sampling
+    ref_stamp = np.arange(0, 1100, 4) * ms                  # 250 Hz
+    ref_log = ref_stamp + 150_000
+    cols = [np.repeat(a[:, None], 4, axis=1) for a in path(ref_stamp * 1e-9)]
+    (states, rows), (q, qd, qdd) = _reference_at_states(stamp, log, ref_stamp, ref_log, *cols)
+    assert len(states) == len(stamp)
+    want = path(stamp[states] * 1e-9)
+    np.testing.assert_allclose(q[rows, 0], want[0], atol=1e-12)
+    np.testing.assert_allclose(qd[rows, 0], want[1], atol=1e-12)
+    # without the move the error would be up to 4 ms of motion
+    assert np.abs(cols[0][np.searchsorted(ref_log, log, side="right") - 1, 0] - want[0]).max() > 3e-3

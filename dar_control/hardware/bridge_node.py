@@ -23,6 +23,7 @@ and timing rules are in the ROS-free core (bridge_core, session, transport).
 from __future__ import annotations
 
 import math
+import sys
 import time
 from typing import Any
 
@@ -143,6 +144,11 @@ class MyrioBridgeNode(Node):
         super().__init__(NODE_NAME, **kwargs)
         self.params = p = declare_parameters(self, SPECS, check=_check, apply=self._apply)
         log = self.get_logger()
+        # Two threads need the GIL at 1 kHz here (the link thread and the
+        # executor); CPython hands it over only every switch interval (5 ms by
+        # default) when both are busy: 0.5 ms bounds that wait.
+        sys.setswitchinterval(5e-4)
+        self._ros_minus_mono_ns = self._clock_offset_ns()
         try:
             session = HostSession(SessionConfig(
                 link=P.LinkConfig(p["calibration.counts_per_rev"][0].item(), p["pwm_freq_hz"], p["watchdog_ms"],
@@ -188,9 +194,22 @@ class MyrioBridgeNode(Node):
 
     # ------------------------------------------------------- traffic
     def _on_sample(self, s: Any) -> None:   # link thread
-        age = time.monotonic_ns() - s.stamp_ns
-        stamp = max(self.get_clock().now().nanoseconds - age, 0)
+        # the sample instant (host monotonic, ClockSync) on the ROS clock through
+        # a fixed offset: reading "now" on both clocks here instead let a GIL wait
+        # between the two reads shift stamps by ms, backwards too (measured)
+        stamp = max(s.stamp_ns + self._ros_minus_mono_ns, 0)
         self._pub_js.publish(joint_state_msg(JOINT_NAMES, stamp, s.position, s.velocity, s.effort))
+
+    def _clock_offset_ns(self) -> int:
+        """ROS time − monotonic time [ns], from the closest of a few back-to-back reads."""
+        best = None
+        for _ in range(5):
+            a = time.monotonic_ns()
+            r = self.get_clock().now().nanoseconds
+            b = time.monotonic_ns()
+            if best is None or b - a < best[0]:
+                best = (b - a, r - (a + b) // 2)
+        return best[1]
 
     def _on_effort(self, msg: Float64MultiArray) -> None:
         tau = self._rejects.call(validate_float_array, msg, 4, "effort_applied")

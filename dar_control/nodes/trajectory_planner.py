@@ -31,7 +31,9 @@ from .shared import SCENARIO_SPECS, JointStateMessage, scenario_data
 SPECS = SCENARIO_SPECS + (
     ParamSpec("arc_angle_deg", 0.0, "Phase-2 arc angle [deg] (0: the scenario's, 45)", range=(0.0, 90.0),
               read_only=True),
-    ParamSpec("rate_hz", 1000.0, "Reference rate in realtime mode [Hz]", range=(1.0, 5000.0), read_only=True),
+    ParamSpec("rate_hz", 250.0, "Reference rate in realtime mode [Hz]; the controller moves the latest point "
+              "to each state's stamp, so 250 Hz costs < 2.4e-7 rad (trajectory.shift_reference)",
+              range=(1.0, 5000.0), read_only=True),
 )
 
 

@@ -72,6 +72,7 @@ from dar_control.analysis.run import RunData
 from dar_control.errors import DimensionError, DomainError
 from dar_control.recording import layout, msgdefs
 from dar_control.recording.bag import BagWriter, TopicArrays, qos_profile, read_config, read_topic_arrays
+from dar_control.trajectory import shift_reference
 
 _NS = 1_000_000_000
 # as the nodes publish (nodes/common.py: CLOCK_PUB_QOS, PUB_QOS): reliable, volatile, keep-last 1 / 10
@@ -290,6 +291,23 @@ def _match_preceding(grid_log: np.ndarray, logs: np.ndarray, window: int) -> tup
     return _first(i[ok], np.flatnonzero(ok))
 
 
+def _reference_at_states(stamp: np.ndarray, log: np.ndarray, ref_stamp: np.ndarray, ref_log: np.ndarray,
+                         q: np.ndarray, qd: np.ndarray | None, qdd: np.ndarray | None) -> tuple[Any, tuple]:
+    """Realtime runs: what the controller used at each joint state (stamps and
+    log times [ns]): the reference received last before it (the planner's
+    timer stamps its own points, at its own rate), moved to the state's stamp
+    along its derivatives (controller node, trajectory.shift_reference).
+    Returns (pairs of (state index, row)), (q, q̇, q̈) rows."""
+    j = np.searchsorted(ref_log, log, side="right") - 1
+    ok = j >= 0
+    ok[ok] = log[ok] - ref_log[j[ok]] < int(np.median(np.diff(log))) * 50
+    states, j = np.flatnonzero(ok), j[ok]
+    rows = tuple(None if a is None else a[j] for a in (q, qd, qdd))
+    if rows[1] is not None and rows[2] is not None:
+        rows = shift_reference(*rows, ((stamp[states] - ref_stamp[j]) * 1e-9)[:, None])
+    return (states, np.arange(len(states))), rows
+
+
 def _place(shape: tuple[int, int], pairs: tuple[np.ndarray, np.ndarray], values: np.ndarray) -> np.ndarray:
     out = np.full(shape, np.nan)
     out[pairs[0]] = values[pairs[1]]
@@ -327,16 +345,14 @@ def load_run(path: str | os.PathLike[str]) -> RunData:
     tol = period // 4
     log_window = max(1, int(np.median(np.diff(log)))) // 2
 
+    r_q, r_qd, r_qdd = (_joint_cols(ref, f, names) for f in ("position", "velocity", "effort"))
     if config.get("mode") == "realtime":
-        # the planner's timer stamps its own points: take the one received last
-        # before each joint state (what the controller used)
-        pairs = _match_preceding(log, ref.log_time, int(np.median(np.diff(log))) * 50)
+        pairs, (r_q, r_qd, r_qdd) = _reference_at_states(stamp, log, ref.stamp, ref.log_time, r_q, r_qd, r_qdd)
     else:
         pairs = _match_nearest(stamp, ref.stamp, tol)
-    fields["q_ref"] = _place(shape, pairs, _joint_cols(ref, "position", names))
-    for key, field in (("qdot_ref", "velocity"), ("qddot_ref", "effort")):
-        v = _joint_cols(ref, field, names)
-        fields[key] = None if v is None else _place(shape, pairs, v)
+    fields["q_ref"] = _place(shape, pairs, r_q)
+    fields["qdot_ref"] = None if r_qd is None else _place(shape, pairs, r_qd)
+    fields["qddot_ref"] = None if r_qdd is None else _place(shape, pairs, r_qdd)
 
     t = stamp / _NS
     torque_row = np.full(shape, np.nan)
@@ -365,9 +381,13 @@ def load_run(path: str | os.PathLike[str]) -> RunData:
 
     keep = np.all([np.isfinite(fields[k]).all(axis=1) for k in ("q", "q_ref", "torque_cmd")], axis=0)
     if config.get("mode") == "realtime" and keep.any():
-        # wall-clock stamps: t = 0 is the first commanded sample (the planner and
-        # the fault injector count from the first command too)
-        t = t - t[keep][0]
+        # wall-clock stamps: t = 0 is the first sample with a torque reaching the
+        # plant (/dar/effort_applied), where the planner starts the path and the
+        # fault injector its clock; the controller commands a braked plant
+        # before that (a few hundred ms while the injector joins)
+        applied = fields["torque_applied"]
+        live = keep if applied is None else keep & np.isfinite(applied).all(axis=1)
+        t = t - t[live if live.any() else keep][0]
     if not keep.all():
         warnings.warn(f"{path}: {int(np.count_nonzero(~keep))} of {len(keep)} joint-state samples have no "
                       f"matching reference or torque command (or non-finite values) and were dropped",

@@ -61,8 +61,9 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
         q, qdot = (qt, vt) if ideal else sensor.measure(qt, vt)
         q_rec[k] = q
         qd_rec[k] = qdot
-        qtrue_rec[k] = qt
-        vtrue_rec[k] = vt
+        if not ideal:                  # else the true state is what was recorded (copied once below)
+            qtrue_rec[k] = qt
+            vtrue_rec[k] = vt
         tau = ctrl.step(q, qdot, q_ref[k], qd_ref[k], qdd_ref[k], dt)
         tau_rec[k] = tau
         uhat_rec[k] = last.U_hat
@@ -78,6 +79,8 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
     wall = time.perf_counter() - t0
     if bar is not None:
         bar.close()
+    if ideal:
+        qtrue_rec[:], vtrue_rec[:] = q_rec, qd_rec
     U_true = _lumped_uncertainty(ctrl.model.P, qtrue_rec, vtrue_rec, acc_rec, tau_rec)
     run = RunData(t=t, q=q_rec, qdot=qd_rec, q_ref=q_ref, qdot_ref=qd_ref, qddot_ref=qdd_ref,
                   torque_cmd=tau_rec, torque_applied=app_rec, fault=add_rec,

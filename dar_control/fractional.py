@@ -51,6 +51,8 @@ from scipy.signal import lfilter
 from scipy.special import gamma as _gamma
 from scipy.special import gammainccinv, roots_jacobi
 
+from ._soe import caputo_factors, integral_factors
+
 from . import validate as _v
 from .errors import DimensionError, DomainError
 
@@ -302,11 +304,6 @@ class _SoeBank:
     def _set(self, f: tuple) -> None:
         raise NotImplementedError
 
-    def _decay(self, st: FloatArray) -> FloatArray:
-        e = np.zeros(self._Y.shape)
-        e[:, :-1] = np.exp(-st)
-        return e
-
     def reset(self) -> None:
         """Forget the history and return to the nominal step."""
         self._Y.fill(0.0)
@@ -412,11 +409,9 @@ class CaputoBank(_SoeBank):
         self.reset()
 
     def _factors(self, tau: float) -> tuple:
-        st = self._s * tau
-        b = np.empty(self._Y.shape)
-        b[:, :-1] = self._w * _phi1(st)
-        b[:, -1] = tau ** (-self._beta) / self._g2 - b[:, :-1].sum(axis=1)
-        return self._decay(st), b
+        e, b = np.empty(self._Y.shape), np.empty(self._Y.shape)
+        caputo_factors(self._s, self._w, self._beta, self._g2, float(tau), e, b)
+        return e, b
 
     def _set(self, f: tuple) -> None:
         self._E, self._B = f
@@ -563,16 +558,9 @@ class FractionalIntegralBank(_SoeBank):
         self.reset()
 
     def _factors(self, tau: float) -> tuple:
-        st = self._s * tau
-        p2 = _phi2(st)
-        wa = np.empty(self._Y.shape)
-        wb = np.empty(self._Y.shape)
-        wa[:, :-1] = self._w * (tau * p2)
-        wb[:, :-1] = self._w * (tau * (_phi1(st) - p2))
-        tf = tau ** self._f / self._g2
-        wb[:, -1] = np.where(self._fpos, tf, 1.0) - wb[:, :-1].sum(axis=1)
-        wa[:, -1] = np.where(self._fpos, self._f * tf, 0.0) - wa[:, :-1].sum(axis=1)
-        return self._decay(st), wa, wb, 0.5 * tau
+        e, wa, wb = (np.empty(self._Y.shape) for _ in range(3))
+        integral_factors(self._s, self._w, self._f, self._fpos, self._g2, float(tau), e, wa, wb)
+        return e, wa, wb, 0.5 * tau
 
     def _set(self, f: tuple) -> None:
         self._E, self._WA, self._WB, self._h2 = f

@@ -255,3 +255,23 @@ def test_realtime_reference_is_the_last_received_moved_to_each_state():
     np.testing.assert_allclose(qd[rows, 0], want[1], atol=1e-12)
     # without the move the error would be up to 4 ms of motion
     assert np.abs(cols[0][np.searchsorted(ref_log, log, side="right") - 1, 0] - want[0]).max() > 3e-3
+
+
+def test_realtime_time_starts_at_the_first_applied_torque(tmp_path):
+    """Realtime bags: t = 0 where the first torque reached the plant (the planner's
+    path start), not at the controller's first command to the braked plant; the
+    samples before the graph answered are dropped without a warning."""
+    import warnings
+
+    run = _small_run()
+    applied = run.torque_applied.copy()
+    applied[:120] = np.nan                        # commanded, nothing applied yet (injector joining)
+    run = RunData.from_arrays(t=run.t + 5.0, q=run.q, q_ref=run.q_ref, torque_cmd=run.torque_cmd,
+                              torque_applied=applied)
+    path = write_run(run, tmp_path / "rt", config={"mode": "realtime"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        back = load_run(path)
+    assert len(back.t) == 400
+    assert back.t[120] == pytest.approx(0.0, abs=1e-9)
+    assert back.t[0] == pytest.approx(-0.120, abs=1e-9)

@@ -388,10 +388,13 @@ def load_run(path: str | os.PathLike[str]) -> RunData:
         applied = fields["torque_applied"]
         live = keep if applied is None else keep & np.isfinite(applied).all(axis=1)
         t = t - t[live if live.any() else keep][0]
-    if not keep.all():
-        warnings.warn(f"{path}: {int(np.count_nonzero(~keep))} of {len(keep)} joint-state samples have no "
-                      f"matching reference or torque command (or non-finite values) and were dropped",
-                      stacklevel=2)
+    # realtime: the plant streams before the rest of the graph is up; samples
+    # before the first answered one are expected, not a loss worth a warning
+    lead = int(np.argmax(keep)) if config.get("mode") == "realtime" and keep.any() else 0
+    lost = int(np.count_nonzero(~keep[lead:]))
+    if lost:
+        warnings.warn(f"{path}: {lost} of {len(keep) - lead} joint-state samples have no matching reference or "
+                      f"torque command (or non-finite values) and were dropped", stacklevel=2)
     if np.count_nonzero(keep) < 2:
         raise DomainError(f"{path}: fewer than 2 joint-state samples have a matching reference and torque "
                           f"command (topics: {sorted(arrays)})")

@@ -321,6 +321,14 @@ class _SoeBank:
         self._check_out(out)
         return out
 
+    def _kernel_tick(self, first: bool, dt: float | None) -> None:
+        """kernel_arrays' bookkeeping: restart on ``first``, else set the factors for ``dt``."""
+        if first:
+            self.reset()
+            self._started = True
+        else:
+            self._use_step(float(dt))
+
     def _use_step(self, dt: float) -> None:
         if dt != self._tau:
             _v.positive("dt", dt)
@@ -497,11 +505,7 @@ class CaputoBank(_SoeBank):
         """
         if self._has_high:
             raise DomainError("kernel_arrays supports orders in (0, 1) only")
-        if first:
-            self.reset()
-            self._started = True
-        else:
-            self._use_step(float(dt))
+        self._kernel_tick(first, dt)
         return self._Y, self._E, self._B, self._prev
 
 
@@ -644,11 +648,7 @@ class FractionalIntegralBank(_SoeBank):
         """
         if np.any(self._m != 0):
             raise DomainError("kernel_arrays supports orders in (0, 1) only")
-        if first:
-            self.reset()
-            self._started = True
-        else:
-            self._use_step(float(dt))
+        self._kernel_tick(first, dt)
         return self._Y, self._E, self._WA, self._WB, self._yp
 
 

@@ -27,8 +27,7 @@ from dar_control.hardware.bridge_core import Actuator
 from dar_control.hardware.session import FEEDBACK_FILTERS, HostSession, SessionConfig
 
 from .myrio_device import DeviceSession
-from .plant import DualArmPlant, PlantConfig
-from .scenario import RunOptions, Scenario, build_scenario, lift_time
+from .scenario import RunOptions, Scenario, build_scenario
 
 _MS = 1_000_000
 
@@ -48,8 +47,7 @@ def run_rig(scn: Scenario, feedback_filter: str = "observer", delay_ms: tuple[in
     if not 0 <= lo <= hi:
         raise ValueError(f"delay_ms = {delay_ms} must be 0 <= min <= max")
     rng = np.random.default_rng(seed)
-    plant = DualArmPlant(PlantConfig.from_scenario(scn.data, attach_time=lift_time(scn.trajectory), dt=scn.dt))
-    ctrl, inj, traj = scn.make_controller(), scn.make_injector(), scn.trajectory
+    plant, ctrl, inj, traj = scn.make_plant(), scn.make_controller(), scn.make_injector(), scn.trajectory
     act, dev = Actuator(), DeviceSession(encoder_cpr=encoder_cpr)
     samples: list = []
     host = HostSession(SessionConfig(feedback_filter=feedback_filter), Actuator(), on_sample=samples.append,

@@ -42,7 +42,7 @@ from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NO
                                               LinkState, actuator_from_params)
 from dar_control.hardware.session import FEEDBACK_FILTERS, HostSession, SessionConfig
 from dar_control.hardware.transport import SerialLink
-from dar_control.nodes.common import (COMMAND_QOS, EXIT_ERROR, JOINT_NAMES, PUB_QOS, TOPICS, RejectCounter,
+from dar_control.nodes.common import (COMMAND_QOS, EXIT_ERROR, JOINT_NAMES, STATE_QOS, TOPICS, RejectCounter,
                                       float_array_msg, joint_state_msg, request_stop, run_node,
                                       validate_float_array)
 from dar_control.nodes.params import ParamSpec, declare_parameters
@@ -165,8 +165,8 @@ class MyrioBridgeNode(Node):
             raise ConfigError(f"node '{NODE_NAME}': {err}") from None
         if len(set(p["calibration.counts_per_rev"].tolist())) > 1:
             log.warning("calibration.counts_per_rev differ per joint: the myRIO's encoder_cpr is not checked")
-        self._pub_js = self.create_publisher(JointState, TOPICS["joint_states"], PUB_QOS)
-        self._pub_status = self.create_publisher(Float64MultiArray, BRIDGE_STATUS, PUB_QOS)
+        self._pub_js = self.create_publisher(JointState, TOPICS["joint_states"], STATE_QOS)
+        self._pub_status = self.create_publisher(Float64MultiArray, BRIDGE_STATUS, STATE_QOS)
         self._rejects = RejectCounter(log, what="effort_applied")
         self.create_subscription(Float64MultiArray, TOPICS["effort_applied"], self._on_effort, COMMAND_QOS)
         self._link = SerialLink(p["port"], session, baudrate=p["baud"], exclusive=p["exclusive"],

@@ -134,8 +134,7 @@ class HostSession:
         self._clock = ClockSync()
         self._tx_seq = 0
         self._out: list[bytes] = []
-        self._tx_times: dict[int, int] = {}
-        self._tx_applied: dict[int, np.ndarray] = {}   # seq -> the torque that command drives [N m]
+        self._tx: dict[int, tuple[int, np.ndarray]] = {}   # seq -> (send time [ns], torque it drives [N m])
         self._device_applied = np.zeros(N)             # the torque of the last command the myRIO took
         self._tx_order: deque[int] = deque()
         self.enabled = False
@@ -367,10 +366,10 @@ class HostSession:
             self._clear_seq = None
         if st.last_cmd_seq != self._last_cmd_seq:
             self._last_cmd_seq = st.last_cmd_seq
-            t_tx = self._tx_times.pop(st.last_cmd_seq, None)
-            self._device_applied = self._tx_applied.get(st.last_cmd_seq, self._device_applied)
-            if t_tx is not None:
-                self._win["rtt"].append((now - t_tx) / 1000.0)
+            sent = self._tx.pop(st.last_cmd_seq, None)
+            if sent is not None:
+                self._win["rtt"].append((now - sent[0]) / 1000.0)
+                self._device_applied = sent[1]
         t_us = self._unwrap.update(st.t_us)
         dt = self._dt_nominal
         if self._prev_t_us is not None and t_us > self._prev_t_us:
@@ -488,13 +487,10 @@ class HostSession:
         self._last_cmd = now
         self.counts["commands"] += 1
         self._win["commands"] += 1
-        self._tx_times[seq] = now
-        self._tx_applied[seq] = applied
+        self._tx[seq] = (now, applied)
         self._tx_order.append(seq)
         while len(self._tx_order) > 256:
-            old = self._tx_order.popleft()
-            self._tx_times.pop(old, None)
-            self._tx_applied.pop(old, None)
+            self._tx.pop(self._tx_order.popleft(), None)
 
     def _update_state(self, now: int, force: LinkState | None = None) -> None:
         if force is not None:

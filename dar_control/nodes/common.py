@@ -7,8 +7,8 @@ Topics and QoS
 --------------
 All topics are absolute names under ``/dar`` (DESIGN §5); they can still be
 remapped (``--ros-args -r /dar/effort_applied:=/dar/effort_command``).
-State and command topics are RELIABLE, keep-last 10, volatile (readers
-:data:`STATE_QOS`, writers :data:`PUB_QOS`, the same profile):
+State and command topics are RELIABLE, keep-last 10, volatile, for readers
+and writers alike (:data:`STATE_QOS`, :data:`COMMAND_QOS`):
 
 - lockstep (DESIGN §6) advances the plant only when the command for the
   current state arrives; a lost sample stalls or desynchronises the loop, so
@@ -95,7 +95,6 @@ STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                        reliability=ReliabilityPolicy.RELIABLE,
                        durability=DurabilityPolicy.VOLATILE)
 COMMAND_QOS = STATE_QOS
-PUB_QOS = STATE_QOS      # writers: keep-last 10 too (a deep writer history stalls realtime, see above)
 CLOCK_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)

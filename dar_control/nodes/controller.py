@@ -28,7 +28,7 @@ from dar_control.params import N_JOINTS, RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import shift_reference
 
-from .common import PUB_QOS, STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, run_node
+from .common import COMMAND_QOS, STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, run_node
 from .params import ParamSpec, declare_parameters
 from .shared import SCENARIO_SPECS, ArrayMessage, Freshness, read_joint_state, scenario_data
 
@@ -66,8 +66,8 @@ class ControllerNode(Node):
         self.last_stamp = None
         self.safe = False
         self.cmd_msg, self.state_msg = ArrayMessage(), ArrayMessage(L.CONTROLLER_FIELDS)
-        self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, PUB_QOS)
-        self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, PUB_QOS)
+        self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, COMMAND_QOS)
+        self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, STATE_QOS)
         self.create_subscription(JointState, L.JOINT_STATES, self.on_state, STATE_QOS)
         self.create_subscription(JointState, L.REFERENCE, self.on_reference, STATE_QOS)
         if not self.lockstep:   # realtime watchdog: a silent input stream gives zero torque

@@ -220,9 +220,9 @@ def _msg_class(msgtype: str) -> Any:
 def _qos(profile: dict[str, Any], topic: str) -> Any:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from .common import CLOCK_PUB_QOS, PUB_QOS
+    from .common import CLOCK_PUB_QOS, STATE_QOS
     if not profile:
-        return CLOCK_PUB_QOS if topic == layout.CLOCK else PUB_QOS
+        return CLOCK_PUB_QOS if topic == layout.CLOCK else STATE_QOS
     rel = ReliabilityPolicy.BEST_EFFORT if profile.get("reliability") == "best_effort" else ReliabilityPolicy.RELIABLE
     dur = DurabilityPolicy.TRANSIENT_LOCAL if profile.get("durability") == "transient_local" \
         else DurabilityPolicy.VOLATILE

@@ -18,7 +18,7 @@ timestamp is not available.  The analysis aligns by header stamps and
 
 QoS.  Every topic, /clock included, is subscribed RELIABLE, volatile,
 keep-last ``queue_depth`` (1000).  Reliable matches the nodes' publishers
-(``common.PUB_QOS``, keep-last 10, and ``CLOCK_PUB_QOS``, keep-last 1, for
+(``common.STATE_QOS``, keep-last 10, and ``CLOCK_PUB_QOS``, keep-last 1, for
 /clock: :data:`PUB_QOS`); a BEST_EFFORT publisher cannot match and is not
 recorded.  The reader's depth is the recorder's own slack: with the
 topics' depth 10 (10 ms at 1 kHz) the bench lost 0.6-14 % of 7 x 1 kHz on
@@ -79,7 +79,7 @@ from dar_control.recording import BagWriter, layout, msgdefs
 MSG_CLASSES = {layout.JOINT_STATE_TYPE: JointState, layout.FLOAT_ARRAY_TYPE: Float64MultiArray,
                layout.CLOCK_TYPE: ClockMsg}
 #: QoS the nodes publish with (nodes/common.py; the bench publisher uses them)
-PUB_QOS = {t: common.CLOCK_PUB_QOS if t == layout.CLOCK else common.PUB_QOS for t in layout.TOPIC_TYPES}
+PUB_QOS = {t: common.CLOCK_PUB_QOS if t == layout.CLOCK else common.STATE_QOS for t in layout.TOPIC_TYPES}
 
 SPECS = [
     ParamSpec("output", "", "bag directory to create (required); refused if it exists unless overwrite",

@@ -24,7 +24,7 @@ from dar_control.params import RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import PaperTrajectory, PathParams
 
-from .common import PUB_QOS, STATE_QOS, run_node, stamp_to_ns
+from .common import STATE_QOS, run_node, stamp_to_ns
 from .params import ParamSpec, declare_parameters
 from .shared import SCENARIO_SPECS, JointStateMessage, scenario_data
 
@@ -47,7 +47,7 @@ class PlannerNode(Node):
         self.dt_ns = int(round(float(data.get("sim", {}).get("dt", 1e-3)) * 1e9))
         self.last_ns = None
         self.msg = JointStateMessage()
-        self.pub = self.create_publisher(JointState, L.REFERENCE, PUB_QOS)
+        self.pub = self.create_publisher(JointState, L.REFERENCE, STATE_QOS)
         self.t0_ns = None
         if self.p["mode"] == "lockstep":
             # reliable (not the TimeSource profile): a lost tick would stall lockstep

@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import DarError
-from dar_control.nodes.common import (COMMAND_QOS, PUB_QOS, STATE_QOS, MessageRejected, RejectCounter, run_node,
+from dar_control.nodes.common import (COMMAND_QOS, STATE_QOS, MessageRejected, RejectCounter, run_node,
                                       validate_float_array)
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.nodes.shared import SCENARIO_SPECS, ArrayMessage, read_joint_state, scenario_data
@@ -55,8 +55,8 @@ class FaultInjectorNode(Node):
         self.t0_ns = None
         self.last_state_ns = None
         self.applied_msg, self.fault_msg = ArrayMessage(), ArrayMessage(L.FAULT_FIELDS)
-        self.applied_pub = self.create_publisher(Float64MultiArray, L.EFFORT_APPLIED, PUB_QOS)
-        self.fault_pub = self.create_publisher(Float64MultiArray, L.FAULT, PUB_QOS)
+        self.applied_pub = self.create_publisher(Float64MultiArray, L.EFFORT_APPLIED, COMMAND_QOS)
+        self.fault_pub = self.create_publisher(Float64MultiArray, L.FAULT, STATE_QOS)
         self.create_subscription(JointState, L.JOINT_STATES, self.on_state, STATE_QOS)
         self.create_subscription(Float64MultiArray, L.EFFORT_COMMAND, self.on_command, COMMAND_QOS)
         self.get_logger().info(f"{len(self.injector.faults)} fault(s), enabled = {self.injector.enabled}")

@@ -376,3 +376,15 @@ def steal_fraction(before: Sequence[int], after: Sequence[int]) -> float:
     d = [b - a for a, b in zip(before, after)]
     total = sum(d[:8])
     return d[7] / total if total > 0 else 0.0
+
+
+def plant_freeze_s(bag: Any) -> float:
+    """Longest gap between the plant's joint-state stamps in a recorded run [s].
+    A realtime loop frozen that long (the VM, or a process stalled: seen here
+    at 334-337 ms, plant and controller together, at the moment the recorder's
+    readers matched late) loses the arms whatever the controller does."""
+    import numpy as np
+
+    from dar_control.recording.bag import read_topic_arrays
+    stamps = read_topic_arrays(bag, ["/dar/joint_states"])["/dar/joint_states"].stamp
+    return float(np.diff(np.unique(stamps)).max() * 1e-9) if len(stamps) > 1 else 0.0

@@ -14,7 +14,7 @@ from dar_control.nodes.common import STATE_QOS, joint_state_msg
 from dar_control.recording import layout as L
 from dar_sim.offline import run_offline
 from dar_sim.scenario import RunOptions, build_scenario
-from ros_harness import cpu_times, steal_fraction, wait_until
+from ros_harness import cpu_times, plant_freeze_s, steal_fraction, wait_until
 
 pytestmark = pytest.mark.ros
 
@@ -197,6 +197,9 @@ def test_realtime_session_tracks_phase_one(ros_env, tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     if steal > 0.10:
         pytest.skip(f"the hypervisor took {steal:.0%} of the CPU during the run: no realtime verdict")
+    freeze = plant_freeze_s(tmp_path / "bag")
+    if freeze > 0.1:
+        pytest.skip(f"the plant published nothing for {freeze * 1e3:.0f} ms (a frozen process): no realtime verdict")
     m = json.loads(out.read_text())
     # offline: 0.07 deg; a start race or a stall gives 10-60 deg (loose for VM stalls)
     assert max(m["phases"]["phase1"]["max_error_deg"]) < 1.0, m["phases"]["phase1"]

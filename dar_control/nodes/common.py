@@ -41,10 +41,11 @@ not supported (``RuntimeError: Guard conditions not supported``).
 Keep-last 10 is not loss-free: in lockstep at most one sample is in flight,
 but a realtime reader more than 10 samples behind loses the oldest (the bare
 1 kHz loop lost 3-8 % of samples while the machine was loaded), which is what
-a controller wants: the freshest state, not a backlog. Writers keep 10 too:
-with keep-last 1000 the realtime plant stalled 336 ms (in 2 runs of 2, both
-times after ~1000 samples; not seen in 5 runs with 10; the mechanism inside
-Fast DDS was not isolated), enough to wreck the loop. What a finished node sends
+a controller wants: the freshest state, not a backlog. Writers keep 10 too
+(keep-last 1000 was tried: no gain, and while it was in place the realtime
+plant stalled 336 ms twice; the same 334-337 ms stalls were later seen with
+10, each at the moment the recorder's readers matched the writers late, so
+the depth was not their cause; the mechanism is not isolated). What a finished node sends
 last must still arrive: every node waits (bounded) for its reliable writers'
 acknowledgements before it exits; without that, a loaded CI machine lost the
 plant's last lockstep state (1 run in 4 under load; 0 in 7 with the wait).

@@ -10,7 +10,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.common import STATE_QOS, joint_state_msg
+from dar_control.nodes.common import LOCKSTEP_QOS, STATE_QOS, joint_state_msg
 from dar_control.recording import layout as L
 from dar_sim.offline import run_offline
 from dar_sim.scenario import RunOptions, build_scenario
@@ -158,11 +158,27 @@ def test_planner_publishes_the_path_start_on_clock(ros_env):
     probe.subscribe(L.REFERENCE, JointState, STATE_QOS)
     start(ros_env, "trajectory_planner")
     probe.wait_for_subscribers(L.CLOCK, timeout=60.0)
-    probe.publish(L.CLOCK, Clock(), STATE_QOS)
+    probe.publish(L.CLOCK, Clock(), LOCKSTEP_QOS)         # what the lockstep plant offers
     (ref,) = probe.wait_for_messages(L.REFERENCE, JointState, count=1, timeout=30.0)[:1]
     assert list(ref.name) == list(NAMES)
     np.testing.assert_allclose(ref.position, Q0, atol=1e-12)
     np.testing.assert_allclose(ref.effort, 0.0, atol=1e-12)   # q̈_d at t = 0
+
+
+def test_lockstep_links_deliver_samples_sent_before_their_reader_matched(ros_env):
+    """A lockstep sample is sent once: if it went out before its reader matched
+    (matching is per pair and asynchronous) a volatile link lost it and the loop
+    hung (seen at t = 0: the controller's first command and the fault
+    injector's reader). The loop's links are transient local in lockstep: the
+    state and reference below are published, once, before the controller
+    exists, and still get their command."""
+    probe = ros_env.probe()
+    probe.publish(L.JOINT_STATES, _state(0), LOCKSTEP_QOS)
+    probe.publish(L.REFERENCE, joint_state_msg(NAMES, 0, Q0, Z, Z), LOCKSTEP_QOS)
+    start(ros_env, "controller", use_sim_time="true")
+    (cmd,) = probe.wait_for_messages(L.EFFORT_COMMAND, Float64MultiArray, count=1, timeout=60.0,
+                                     qos=LOCKSTEP_QOS)
+    assert len(cmd.data) == 4 and all(math.isfinite(x) for x in cmd.data)
 
 
 def test_realtime_planner_holds_the_start_until_torque_reaches_the_plant(ros_env):

@@ -17,7 +17,21 @@ and writers alike (:data:`STATE_QOS`, :data:`COMMAND_QOS`):
   works), so one reliability everywhere avoids silent non-matching;
 - volatile: a late joiner must not act on an old command or state.
 
-``/clock`` is published RELIABLE, keep-last 1 (:data:`CLOCK_PUB_QOS`). rclpy's
+Lockstep is the exception to the last point (:func:`loop_qos`): the links of
+the loop (joint_states, reference, effort_command, effort_applied and the
+planner's /clock) are TRANSIENT_LOCAL there, readers and writers. Matching is
+per writer-reader pair and asynchronous, so a sample can be sent before the
+reader it is for has matched; volatile, it is lost, and the loop waits for
+it forever (seen at t = 0: the controller's first command went out before
+the fault injector's reader matched it, and the graph hung). Transient-local
+writers hand their history to a reader that matches late, and every sample
+carries its stamp, so nothing old is mistaken for new. A volatile reader
+(the recorder, rclpy's TimeSource, a probe) still matches a transient-local
+writer and just gets no history.
+
+``/clock`` is published RELIABLE, keep-last 1 (:data:`CLOCK_PUB_QOS`; the
+lockstep plant, which drives the planner with it, uses :data:`LOCKSTEP_QOS`:
+a keep-last-1 writer may replace a tick its reader has not taken). rclpy's
 TimeSource (``rclpy/time_source.py``) and rclcpp's ``ClockQoS`` subscribe
 BEST_EFFORT, depth 1; a reliable publisher reaches both. Readers that want
 the clock themselves use :data:`CLOCK_SUB_QOS` (the TimeSource profile).
@@ -100,6 +114,16 @@ CLOCK_PUB_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                            reliability=ReliabilityPolicy.RELIABLE,
                            durability=DurabilityPolicy.VOLATILE)
 CLOCK_SUB_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
+LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
+                          reliability=ReliabilityPolicy.RELIABLE,
+                          durability=DurabilityPolicy.TRANSIENT_LOCAL)
+
+
+def loop_qos(lockstep: bool) -> QoSProfile:
+    """QoS of a link of the control loop: :data:`LOCKSTEP_QOS` in lockstep (no
+    sample may be lost to late matching), else :data:`STATE_QOS` (a late
+    joiner must not act on an old command)."""
+    return LOCKSTEP_QOS if lockstep else STATE_QOS
 
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG = 0, 1, 2
 _INT32_MAX = 2**31 - 1

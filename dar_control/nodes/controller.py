@@ -28,7 +28,7 @@ from dar_control.params import N_JOINTS, RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import shift_reference
 
-from .common import COMMAND_QOS, STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, run_node
+from .common import STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, loop_qos, run_node
 from .params import ParamSpec, declare_parameters
 from .shared import SCENARIO_SPECS, ArrayMessage, Freshness, read_joint_state, scenario_data
 
@@ -66,10 +66,11 @@ class ControllerNode(Node):
         self.last_stamp = None
         self.safe = False
         self.cmd_msg, self.state_msg = ArrayMessage(), ArrayMessage(L.CONTROLLER_FIELDS)
-        self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, COMMAND_QOS)
+        loop = loop_qos(self.lockstep)
+        self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, loop)
         self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, STATE_QOS)
-        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, STATE_QOS)
-        self.create_subscription(JointState, L.REFERENCE, self.on_reference, STATE_QOS)
+        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, loop)
+        self.create_subscription(JointState, L.REFERENCE, self.on_reference, loop)
         if not self.lockstep:   # realtime watchdog: a silent input stream gives zero torque
             self.create_timer(self.p["stale_timeout_s"] / 2, self.watchdog)
         self.get_logger().info(f"{cfg.name}, alpha = {cfg.alpha}, adaptation = {cfg.adaptation}, "

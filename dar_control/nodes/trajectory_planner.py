@@ -24,7 +24,7 @@ from dar_control.params import RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import PaperTrajectory, PathParams
 
-from .common import STATE_QOS, run_node, stamp_to_ns
+from .common import STATE_QOS, loop_qos, run_node, stamp_to_ns
 from .params import ParamSpec, declare_parameters
 from .shared import SCENARIO_SPECS, JointStateMessage, scenario_data
 
@@ -47,13 +47,15 @@ class PlannerNode(Node):
         self.dt_ns = int(round(float(data.get("sim", {}).get("dt", 1e-3)) * 1e9))
         self.last_ns = None
         self.msg = JointStateMessage()
-        self.pub = self.create_publisher(JointState, L.REFERENCE, STATE_QOS)
+        lockstep = self.p["mode"] == "lockstep"
+        self.pub = self.create_publisher(JointState, L.REFERENCE, loop_qos(lockstep))
         self.t0_ns = None
-        if self.p["mode"] == "lockstep":
-            # reliable (not the TimeSource profile): a lost tick would stall lockstep
-            self.create_subscription(Clock, L.CLOCK, self.on_clock, STATE_QOS)
+        if lockstep:
+            # reliable, transient local (not the TimeSource profile): a lost tick would stall lockstep
+            self.create_subscription(Clock, L.CLOCK, self.on_clock, loop_qos(True))
         else:
-            self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_first_command, STATE_QOS)
+            self.first_cmd_sub = self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED,
+                                                          self.on_first_command, STATE_QOS)
             self.create_timer(1.0 / self.p["rate_hz"], self.on_timer)
         self.get_logger().info(f"path of {self.traj.duration:.2f} s, arc {self.traj.end_angle_deg:.1f} deg end angle, "
                                f"mode = {self.p['mode']}")
@@ -74,6 +76,9 @@ class PlannerNode(Node):
         if self.t0_ns is None:
             self.t0_ns = self.get_clock().now().nanoseconds
             self.get_logger().info("loop closed: the path starts")
+            # only the first one matters: the 1 kHz stream would cost this node a
+            # callback per ms for nothing
+            self.destroy_subscription(self.first_cmd_sub)
 
     def on_timer(self) -> None:
         ns = self.get_clock().now().nanoseconds

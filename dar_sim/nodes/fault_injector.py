@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import DarError
-from dar_control.nodes.common import (COMMAND_QOS, STATE_QOS, MessageRejected, RejectCounter, run_node,
+from dar_control.nodes.common import (STATE_QOS, MessageRejected, RejectCounter, loop_qos, run_node,
                                       validate_float_array)
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.nodes.shared import SCENARIO_SPECS, ArrayMessage, read_joint_state, scenario_data
@@ -55,10 +55,11 @@ class FaultInjectorNode(Node):
         self.t0_ns = None
         self.last_state_ns = None
         self.applied_msg, self.fault_msg = ArrayMessage(), ArrayMessage(L.FAULT_FIELDS)
-        self.applied_pub = self.create_publisher(Float64MultiArray, L.EFFORT_APPLIED, COMMAND_QOS)
+        loop = loop_qos(self.lockstep)
+        self.applied_pub = self.create_publisher(Float64MultiArray, L.EFFORT_APPLIED, loop)
         self.fault_pub = self.create_publisher(Float64MultiArray, L.FAULT, STATE_QOS)
-        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, STATE_QOS)
-        self.create_subscription(Float64MultiArray, L.EFFORT_COMMAND, self.on_command, COMMAND_QOS)
+        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, loop)
+        self.create_subscription(Float64MultiArray, L.EFFORT_COMMAND, self.on_command, loop)
         self.get_logger().info(f"{len(self.injector.faults)} fault(s), enabled = {self.injector.enabled}")
 
     def _load(self, spec: str, kappa: float) -> FaultInjector:

@@ -20,8 +20,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.common import (CLOCK_PUB_QOS, COMMAND_QOS, STATE_QOS, MessageRejected, RejectCounter,
-                                      request_stop, run_node, validate_float_array)
+from dar_control.nodes.common import (MessageRejected, RejectCounter, loop_qos, request_stop, run_node,
+                                      validate_float_array)
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.nodes.shared import SCENARIO_SPECS, Freshness, JointStateMessage
 from dar_control.params import N_JOINTS
@@ -57,9 +57,10 @@ class PlantNode(Node):
         self.rejects = RejectCounter(self.get_logger())
         self.cmd_fresh = Freshness(self.p["stale_timeout_s"])
         self.state_msg, self.clock_msg = JointStateMessage(), Clock()
-        self.state_pub = self.create_publisher(JointState, L.JOINT_STATES, STATE_QOS)
-        self.clock_pub = self.create_publisher(Clock, L.CLOCK, CLOCK_PUB_QOS) if self.lockstep else None
-        self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort, COMMAND_QOS)
+        loop = loop_qos(self.lockstep)
+        self.state_pub = self.create_publisher(JointState, L.JOINT_STATES, loop)
+        self.clock_pub = self.create_publisher(Clock, L.CLOCK, loop) if self.lockstep else None
+        self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort, loop)
         self.started = False
         if self.lockstep:
             self.start_timer = self.create_timer(0.05, self.try_start)

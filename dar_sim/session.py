@@ -175,12 +175,14 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     t0 = time.monotonic()
     interrupted = False
     bar = _bar(progress, scn.duration)
+    plant_proc = procs[1]
+    status = Path(str(plant_proc.argv[plant_proc.argv.index("--status-file") + 1])) \
+        if plant == "myrio-emulator" else None
+    if status is not None:
+        status.unlink(missing_ok=True)   # a previous run's "done" would end this one at once
     try:
         for p in procs:
             p.start(env)
-        plant_proc = procs[1]
-        status = Path(str(procs[1].argv[procs[1].argv.index("--status-file") + 1])) \
-            if plant == "myrio-emulator" else None
         while plant_proc.poll() is None and not _emulated_done(status, scn.duration):
             dead = [p for p in procs if p.poll() is not None and p is not plant_proc]
             if dead:

@@ -260,3 +260,27 @@ def console_script(name):
 
     here = Path(sys.executable).parent / name
     return str(here) if here.exists() else shutil.which(name)
+
+
+def test_emulated_rig_session_runs_end_to_end_and_again_in_the_same_place(ros_env, tmp_path):
+    """`dar-sim --plant myrio-emulator`: emulator behind a real pty, the bridge,
+    the graph and the recorder; the bag has the link's status and a closed loop.
+    Run twice into the same --record path (the first bag removed in between):
+    the first run's emulator status file ("driven 0.5 s") used to end the
+    second run before its nodes had started."""
+    import shutil
+    import subprocess
+
+    from dar_control.recording.bag import read_topic_arrays
+
+    env = {k: v for k, v in ros_env.env.items() if k != "ROS_DOMAIN_ID"}
+    bag = tmp_path / "rig"
+    for attempt in range(2):
+        shutil.rmtree(bag, ignore_errors=True)
+        p = subprocess.run([console_script("dar-sim"), "--plant", "myrio-emulator", "--duration", "0.5",
+                            "--record", str(bag), "--no-progress"], env=env, capture_output=True, text=True,
+                           timeout=300)
+        assert p.returncode == 0, f"run {attempt + 1}:\n{p.stdout}{p.stderr}"
+        arrays = read_topic_arrays(bag)
+        assert len(arrays[L.BRIDGE_STATUS]) >= 2
+        assert len(arrays[L.EFFORT_APPLIED]) >= 100, f"run {attempt + 1}: the loop did not close"

@@ -11,12 +11,16 @@ VM stalls now and then, so realtime figures need a bare run beside them).
   subscriber in another process measuring inter-arrival times. A tick is *on
   time* when its interval is within ±``tolerance`` (default 20 %) of the ideal
   period; the same figure is given for the publisher's send times.
+- :func:`read_cost_us` — CPU per received JointState [us] in a subscriber
+  process: rclpy's Python message + ``read_joint_state`` against a raw
+  subscription + ``RawJointStateReader`` (what the controller and the fault
+  injector use), and the two readers alone on serialized bytes, no DDS.
 
 Every process runs through :func:`dar_control.nodes.common.run_node` (so the
 figures include our spinning and signal handling), on a freshly leased
-ROS_DOMAIN_ID with LOCALHOST discovery. Run ``python bench/ros_baselines.py
-all`` (or ``ring`` / ``loop``, ``--executor events|single|both``); each
-function returns a dict of figures.
+ROS_DOMAIN_ID with LOCALHOST discovery. Run ``python -m dar_sim.ros_bench
+all`` (or ``ring`` / ``loop`` / ``reads``, ``--executor events|single|both``);
+each function returns a dict of figures.
 """
 from __future__ import annotations
 
@@ -99,6 +103,30 @@ def bare_loop_on_time_fraction(rate_hz: float, duration_s: float = 5.0, executor
                     "--out", str(out)],
                    ["_loop_pub", *args]]
         return _run_members(members, out, timeout_s + duration_s)
+
+
+def read_cost_us(n: int = 4000, timeout_s: float = 120.0) -> dict[str, Any]:
+    """CPU per JointState received [us]: message path against raw path (see the module doc)."""
+    import timeit
+
+    from rclpy.serialization import deserialize_message, serialize_message
+    from sensor_msgs.msg import JointState
+
+    from dar_control.nodes.shared import JointStateMessage, RawJointStateReader, read_joint_state
+
+    q = np.arange(4.0)
+    raw = serialize_message(JointStateMessage().make(123, q, q, q))
+    reader = RawJointStateReader()
+    reps = 20000
+    out: dict[str, Any] = {
+        "decode_message_us": timeit.timeit(lambda: read_joint_state(deserialize_message(raw, JointState)),
+                                           number=reps) / reps * 1e6,
+        "decode_raw_us": timeit.timeit(lambda: reader.read(raw), number=reps) / reps * 1e6}
+    with tempfile.TemporaryDirectory(prefix="dar_reads_") as tmp:
+        res = Path(tmp) / "reads.json"
+        out.update(_run_members([["_reads_sub", "--steps", str(n), "--out", str(res)],
+                                 ["_reads_pub", "--steps", str(n)]], res, timeout_s))
+    return {k: round(v, 1) if isinstance(v, float) else v for k, v in out.items()}
 
 
 # ----------------------------------------------------------------- member side
@@ -225,11 +253,78 @@ def _member_loop_sub(a: argparse.Namespace) -> int:
     return run_node(Sub, [], a.executor)
 
 
+def _member_reads_pub(a: argparse.Namespace) -> int:
+    from rclpy.node import Node
+    from sensor_msgs.msg import JointState
+
+    from dar_control.nodes.common import STATE_QOS, request_stop, run_node
+    from dar_control.nodes.shared import JointStateMessage
+
+    class Pub(Node):       # a.steps + 200 messages on /bench/obj, then on /bench/raw, at 1 kHz
+        def __init__(self) -> None:
+            super().__init__("reads_pub")
+            self.pubs = [self.create_publisher(JointState, f"/bench/{t}", STATE_QOS) for t in ("obj", "raw")]
+            self.msg, self.k, self.q = JointStateMessage(), 0, np.arange(4.0)
+            self.create_timer(1e-3, self.tick)
+
+        def tick(self) -> None:
+            if not all(p.get_subscription_count() for p in self.pubs):
+                return
+            if self.k >= 2 * a.steps + 400:
+                request_stop()
+                return
+            phase = min(self.k // (a.steps + 200), 1)
+            self.pubs[phase].publish(self.msg.make(self.k, self.q, self.q, self.q))
+            self.k += 1
+
+    return run_node(Pub, [], "events")
+
+
+def _member_reads_sub(a: argparse.Namespace) -> int:
+    from rclpy.node import Node
+    from rclpy.qos import QoSProfile, ReliabilityPolicy
+    from sensor_msgs.msg import JointState
+
+    from dar_control.nodes.common import request_stop, run_node
+    from dar_control.nodes.shared import RawJointStateReader, read_joint_state
+
+    deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
+
+    class Sub(Node):
+        def __init__(self) -> None:
+            super().__init__("reads_sub")
+            self.count = {"obj": 0, "raw": 0}
+            self.marks: dict[str, list[tuple[float, int]]] = {"obj": [], "raw": []}
+            self.reader = RawJointStateReader()
+            self.create_subscription(JointState, "/bench/obj", lambda m: self.on("obj", read_joint_state, m), deep)
+            self.create_subscription(JointState, "/bench/raw", lambda m: self.on("raw", self.reader.read, m), deep,
+                                     raw=True)
+
+        def mark(self, kind: str) -> None:
+            self.marks[kind].append((time.process_time(), self.count[kind]))
+
+        def on(self, kind: str, read: Any, msg: Any) -> None:
+            read(msg)
+            self.count[kind] += 1
+            if self.count[kind] == 100:                       # skip the first 100 (matching, caches)
+                self.mark(kind)
+            if kind == "raw" and self.count["raw"] == 1 and self.marks["obj"]:
+                self.mark("obj")                              # the message phase is over
+            if kind == "raw" and self.count["raw"] == a.steps:
+                self.mark("raw")
+                per = {k: (m[1][0] - m[0][0]) / (m[1][1] - m[0][1]) * 1e6 for k, m in self.marks.items()}
+                Path(a.out).write_text(json.dumps({"callback_message_us": per["obj"], "callback_raw_us": per["raw"],
+                                                   "messages": a.steps}))
+                request_stop()
+
+    return run_node(Sub, [], "events")
+
+
 # ------------------------------------------------------------------------- CLI
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("what", choices=["ring", "ring_inproc", "loop", "all",
-                                     "_ring", "_ring_all", "_loop_pub", "_loop_sub"])
+    ap.add_argument("what", choices=["ring", "ring_inproc", "loop", "reads", "all",
+                                     "_ring", "_ring_all", "_loop_pub", "_loop_sub", "_reads_pub", "_reads_sub"])
     ap.add_argument("--executor", default="both", help="events, single or both")
     ap.add_argument("--n", type=int, default=4)
     ap.add_argument("--index", type=int, default=0)
@@ -244,7 +339,11 @@ def main(argv: list[str] | None = None) -> int:
         if a.what in ("_loop_pub", "_loop_sub"):
             a.rate = a.rate[0]
         return {"_ring": lambda: _member_ring(a, False), "_ring_all": lambda: _member_ring(a, True),
-                "_loop_pub": lambda: _member_loop_pub(a), "_loop_sub": lambda: _member_loop_sub(a)}[a.what]()
+                "_loop_pub": lambda: _member_loop_pub(a), "_loop_sub": lambda: _member_loop_sub(a),
+                "_reads_pub": lambda: _member_reads_pub(a), "_reads_sub": lambda: _member_reads_sub(a)}[a.what]()
+    if a.what == "reads":
+        print(json.dumps({"bench": "reads", **read_cost_us(a.steps)}), flush=True)
+        return 0
     executors = EXECUTORS if a.executor == "both" else (a.executor,)
     for ex in executors:
         if a.what in ("ring", "all"):

@@ -165,6 +165,79 @@ def test_validate_float_array():
         assert ei.value.reason == reason and "effort_command" in str(ei.value)
 
 
+# ================================================================= raw reads
+_REJECTS = [  # (message, reason) for both raw readers' slow path
+    (_js(JOINT_NAMES, [0, math.nan, 0, 0], [0] * 4, [0] * 4), Reason.NON_FINITE),
+    (_js(JOINT_NAMES, [0] * 4, [0, 0, 0]), Reason.WRONG_LENGTH),
+    (_js(["q1", "q2", "q3", "q5"], [0] * 4, [0] * 4), Reason.UNEXPECTED_NAME),
+    (_js(JOINT_NAMES, [0] * 4), Reason.WRONG_LENGTH),              # velocity required, empty
+]
+
+
+def test_raw_joint_state_reader_equals_the_message_path():
+    """The fixed-offset read gives what rclpy's deserializer + read_joint_state give,
+    whatever the serializer left in the CDR padding, and sends anything of another
+    shape (reordered names, a frame_id, empty effort) down the full path."""
+    from rclpy.serialization import serialize_message
+
+    from dar_control.nodes.shared import JointStateMessage, RawJointStateReader, read_joint_state
+
+    reader = RawJointStateReader()
+    rng = np.random.default_rng(3)
+    for k in range(50):
+        q, v, e = rng.normal(size=(3, 4)) * 10.0 ** rng.integers(-6, 6)
+        ns = int(rng.integers(0, 2**31 - 1)) * 10**9 + int(rng.integers(0, 10**9))
+        raw = bytearray(serialize_message(JointStateMessage().make(ns, q, v, e)))
+        for pad in (17, 18, 19, 31, 39, 47, 55, 96, 97, 136):   # CDR padding bytes of this layout
+            raw[pad] = int(rng.integers(0, 256))
+        got = reader.read(bytes(raw))
+        assert got.stamp_ns == ns and all(a.flags.writeable for a in (got.position, got.velocity, got.effort))
+        for a, b in zip((got.position, got.velocity, got.effort), (q, v, e)):
+            np.testing.assert_array_equal(a, b)
+    others = [_js(["q3", "q1", "q4", "q2"], [3, 1, 4, 2], [30, 10, 40, 20]), _js(JOINT_NAMES, [1] * 4, [2] * 4)]
+    others[1].header.frame_id = "base"
+    for msg in others:
+        want, got = read_joint_state(msg), reader.read(serialize_message(msg))
+        assert got.stamp_ns == want.stamp_ns
+        np.testing.assert_array_equal(got.position, want.position)
+        np.testing.assert_array_equal(got.velocity, want.velocity)
+        assert got.effort is None and want.effort is None
+
+
+@pytest.mark.parametrize("msg, reason", _REJECTS, ids=["nan", "short", "name", "empty"])
+def test_raw_joint_state_reader_rejects_like_the_message_path(msg, reason):
+    from rclpy.serialization import serialize_message
+
+    from dar_control.nodes.shared import RawJointStateReader
+
+    with pytest.raises(MessageRejected) as ei:
+        RawJointStateReader().read(serialize_message(msg))
+    assert ei.value.reason == reason
+    with pytest.raises(MessageRejected) as ei:
+        RawJointStateReader().read(b"\x00\x01\x00\x00\x07")        # not a JointState at all
+    assert ei.value.reason == Reason.UNDECODABLE
+
+
+def test_raw_array_reader():
+    from rclpy.serialization import serialize_message
+
+    from dar_control.nodes.shared import ArrayMessage, RawArrayReader
+
+    reader = RawArrayReader(4, "effort_command")
+    tau = np.array([0.5, -1.25, 3.0, 1e-9])
+    got = reader.read(serialize_message(ArrayMessage().make(tau)))
+    np.testing.assert_array_equal(got, tau)
+    assert got.flags.writeable          # a read-only view makes numba compile a second kernel signature
+    np.testing.assert_array_equal(reader.read(serialize_message(Float64MultiArray(data=list(tau)))), tau)
+    for data, reason in [([1.0, 2, 3], Reason.WRONG_LENGTH), ([1.0, 2, math.nan, 4], Reason.NON_FINITE)]:
+        for msg in (Float64MultiArray(data=data), ArrayMessage().make(data) if len(data) == 4 else None):
+            if msg is None:
+                continue
+            with pytest.raises(MessageRejected) as ei:
+                reader.read(serialize_message(msg))
+            assert ei.value.reason == reason and "effort_command" in str(ei.value)
+
+
 def test_monotonic_stamp():
     m = MonotonicStamp()
     assert m.check(ns_to_stamp(100)) == 100

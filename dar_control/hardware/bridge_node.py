@@ -35,7 +35,7 @@ from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import ConfigError
 from dar_control.model import DualArmModel
-from dar_control.nodes.shared import scenario_data
+from dar_control.nodes.shared import JointStateMessage, RawArrayReader, scenario_data
 from dar_control.params import RobotParams
 from dar_control.hardware import protocol as P
 from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NODE_NAME, Actuator, Backoff,
@@ -43,8 +43,7 @@ from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NO
 from dar_control.hardware.session import FEEDBACK_FILTERS, HostSession, SessionConfig
 from dar_control.hardware.transport import SerialLink
 from dar_control.nodes.common import (COMMAND_QOS, EXIT_ERROR, JOINT_NAMES, STATE_QOS, TOPICS, RejectCounter,
-                                      float_array_msg, joint_state_msg, request_stop, run_node,
-                                      validate_float_array)
+                                      float_array_msg, request_stop, run_node)
 from dar_control.nodes.params import ParamSpec, declare_parameters
 
 BRIDGE_STATUS = "/dar/bridge_status"
@@ -166,9 +165,12 @@ class MyrioBridgeNode(Node):
         if len(set(p["calibration.counts_per_rev"].tolist())) > 1:
             log.warning("calibration.counts_per_rev differ per joint: the myRIO's encoder_cpr is not checked")
         self._pub_js = self.create_publisher(JointState, TOPICS["joint_states"], STATE_QOS)
+        self._js_msg = JointStateMessage(JOINT_NAMES)     # refilled per sample (link thread only)
         self._pub_status = self.create_publisher(Float64MultiArray, BRIDGE_STATUS, STATE_QOS)
         self._rejects = RejectCounter(log, what="effort_applied")
-        self.create_subscription(Float64MultiArray, TOPICS["effort_applied"], self._on_effort, COMMAND_QOS)
+        self._read_effort = RawArrayReader(4, "effort_applied").read     # serialized, fixed offsets
+        self.create_subscription(Float64MultiArray, TOPICS["effort_applied"], self._on_effort, COMMAND_QOS,
+                                 raw=True)
         self._link = SerialLink(p["port"], session, baudrate=p["baud"], exclusive=p["exclusive"],
                                 backoff=Backoff(p["reconnect_initial_s"], p["reconnect_max_s"]))
         self._link.set_enabled(p["enabled"])
@@ -198,7 +200,7 @@ class MyrioBridgeNode(Node):
         # a fixed offset: reading "now" on both clocks here instead let a GIL wait
         # between the two reads shift stamps by ms, backwards too (measured)
         stamp = max(s.stamp_ns + self._ros_minus_mono_ns, 0)
-        self._pub_js.publish(joint_state_msg(JOINT_NAMES, stamp, s.position, s.velocity, s.effort))
+        self._pub_js.publish(self._js_msg.make(stamp, s.position, s.velocity, s.effort))
 
     def _clock_offset_ns(self) -> int:
         """ROS time − monotonic time [ns], from the closest of a few back-to-back reads."""
@@ -211,8 +213,8 @@ class MyrioBridgeNode(Node):
                 best = (b - a, r - (a + b) // 2)
         return best[1]
 
-    def _on_effort(self, msg: Float64MultiArray) -> None:
-        tau = self._rejects.call(validate_float_array, msg, 4, "effort_applied")
+    def _on_effort(self, raw: bytes) -> None:
+        tau = self._rejects.call(self._read_effort, raw)
         if tau is not None:
             self._link.set_torque(tau)
 

@@ -36,7 +36,7 @@ TimeSource (``rclpy/time_source.py``) and rclcpp's ``ClockQoS`` subscribe
 BEST_EFFORT, depth 1; a reliable publisher reaches both. Readers that want
 the clock themselves use :data:`CLOCK_SUB_QOS` (the TimeSource profile).
 
-Executors (measured here, see bench/ros_baselines.py)
+Executors (measured here, see dar_sim/ros_bench.py)
 ------------------------------------------------------
 :func:`run_node` spins ``rclpy.experimental.EventsExecutor`` by default
 (timers, subscriptions, services and sim-time timers verified with rclpy
@@ -223,6 +223,7 @@ class Reason:
     NON_FINITE = "non_finite"
     STAMP_BACKWARDS = "stamp_backwards"
     BAD_LAYOUT = "bad_layout"
+    UNDECODABLE = "undecodable"
 
 
 def _finite(a: np.ndarray, what: str) -> np.ndarray:

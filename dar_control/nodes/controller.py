@@ -30,7 +30,7 @@ from dar_control.trajectory import shift_reference
 
 from .common import STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, loop_qos, run_node
 from .params import ParamSpec, declare_parameters
-from .shared import SCENARIO_SPECS, ArrayMessage, Freshness, read_joint_state, scenario_data
+from .shared import SCENARIO_SPECS, ArrayMessage, Freshness, RawJointStateReader, scenario_data
 
 SPECS = SCENARIO_SPECS + (
     ParamSpec("controller", DEFAULT_CONTROLLER, "Scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive",
@@ -69,8 +69,11 @@ class ControllerNode(Node):
         loop = loop_qos(self.lockstep)
         self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, loop)
         self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, STATE_QOS)
-        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, loop)
-        self.create_subscription(JointState, L.REFERENCE, self.on_reference, loop)
+        # serialized messages, read by fixed offsets (shared.RawJointStateReader)
+        self.read_state = RawJointStateReader().read
+        self.read_ref = RawJointStateReader(required=("position", "velocity", "effort")).read
+        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, loop, raw=True)
+        self.create_subscription(JointState, L.REFERENCE, self.on_reference, loop, raw=True)
         if not self.lockstep:   # realtime watchdog: a silent input stream gives zero torque
             self.create_timer(self.p["stale_timeout_s"] / 2, self.watchdog)
         self.get_logger().info(f"{cfg.name}, alpha = {cfg.alpha}, adaptation = {cfg.adaptation}, "
@@ -82,9 +85,9 @@ class ControllerNode(Node):
         if "stale_timeout_s" in changed and hasattr(self, "state_fresh"):
             self.state_fresh.timeout_s = self.ref_fresh.timeout_s = float(changed["stale_timeout_s"])
 
-    def on_reference(self, msg: JointState) -> None:
+    def on_reference(self, raw: bytes) -> None:
         try:
-            r = read_joint_state(msg, required=("position", "velocity", "effort"))
+            r = self.read_ref(raw)
             if r.stamp_ns in self.refs:      # a repeat (lockstep start handshake): nothing new
                 self.ref_fresh.mark()
                 return
@@ -99,9 +102,9 @@ class ControllerNode(Node):
         if self.pending is not None and self.pending.stamp_ns in self.refs:
             self.tick(self.pending)
 
-    def on_state(self, msg: JointState) -> None:
+    def on_state(self, raw: bytes) -> None:
         try:
-            s = read_joint_state(msg)
+            s = self.read_state(raw)
             if s.stamp_ns == self.last_stamp or (self.pending is not None and s.stamp_ns == self.pending.stamp_ns):
                 return                       # a repeat (lockstep start handshake): already handled
             self.state_stamps.check(s.stamp_ns)

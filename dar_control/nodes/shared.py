@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import array
 import math
+import struct
 import time
 from typing import Any, Sequence
 
@@ -15,7 +16,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayou
 from dar_control.params import deep_update, load_yaml
 from dar_control.recording.layout import JOINT_NAMES
 
-from .common import JointArrays, validate_joint_state
+from .common import JointArrays, MessageRejected, Reason, validate_float_array, validate_joint_state
 from .params import ParamSpec
 
 MODES = ("lockstep", "realtime")
@@ -101,6 +102,119 @@ def read_joint_state(msg: JointState, required: Sequence[str] = ("position", "ve
                 st = msg.header.stamp
                 return JointArrays(st.sec * 1_000_000_000 + st.nanosec, *arrs)
     return validate_joint_state(msg, names, required=required)
+
+
+# ------------------------------------------------------------ raw (CDR) reads
+# A subscription that hands rclpy's Python message to the callback costs
+# ~80 us more per message here than one that hands the serialized bytes
+# (measured: ``python -m dar_sim.ros_bench reads``). The readers below take the bytes: a message
+# laid out like the ones our nodes publish (the same names, every array full,
+# no frame_id, little-endian CDR) is read at fixed offsets, bytes outside the
+# stamp and the values compared with a template; anything else goes through
+# rclpy's deserializer and the full checks, so a malformed message is
+# rejected with the same reason as before.
+
+class _CdrTemplate:
+    """Where the bytes that carry meaning lie in a little-endian CDR message of
+    a fixed shape: walking it with the CDR alignment rules marks padding
+    (whatever the serializer left there, often not zero) as free."""
+
+    def __init__(self, blob: bytes):
+        self.blob, self.pos, self.runs = blob, 4, [(0, 4)]      # encapsulation header (0x00 0x01: CDR_LE)
+
+    def take(self, size: int, align: int = 1) -> int:
+        self.pos += -(self.pos - 4) % align                    # alignment counts from the end of the header
+        at = self.pos
+        self.runs.append((at, at + size))
+        self.pos += size
+        return at
+
+    def string(self) -> None:
+        n = struct.unpack_from("<I", self.blob, self.take(4, 4))[0]
+        self.take(n)
+
+    def doubles(self) -> int:
+        n = struct.unpack_from("<I", self.blob, self.take(4, 4))[0]
+        return self.take(8 * n, 8)
+
+    def fixed(self, free: Sequence[tuple[int, int]]) -> list[tuple[int, int, bytes]]:
+        """The meaningful runs outside ``free`` (the values read per message), merged."""
+        out: list[list[int]] = []
+        for a, b in sorted(self.runs):
+            if any(a >= fa and b <= fb for fa, fb in free):
+                continue
+            if out and out[-1][1] == a:
+                out[-1][1] = b
+            else:
+                out.append([a, b])
+        return [(a, b, self.blob[a:b]) for a, b in out]
+
+
+class RawJointStateReader:
+    """Serialized ``sensor_msgs/JointState`` -> :class:`JointArrays` (see above)."""
+
+    def __init__(self, required: Sequence[str] = ("position", "velocity"), names: Sequence[str] = JOINT_NAMES):
+        from rclpy.serialization import serialize_message
+
+        self.required, self.names, self.n = tuple(required), tuple(names), len(names)
+        z = np.zeros(self.n)
+        w = _CdrTemplate(serialize_message(JointStateMessage(names).make(0, z, z, z)))
+        stamp = w.take(8, 4)
+        w.string()                                             # frame_id
+        count = w.take(4, 4)
+        for _ in range(struct.unpack_from("<I", w.blob, count)[0]):
+            w.string()
+        self.offsets = [w.doubles() for _ in range(3)]         # position, velocity, effort
+        self.size = len(w.blob)
+        self.fixed = w.fixed([(stamp, stamp + 8)] + [(o, o + 8 * self.n) for o in self.offsets])
+
+    def read(self, raw: bytes) -> JointArrays:
+        if len(raw) == self.size and all(raw[a:b] == t for a, b, t in self.fixed):
+            # copies: a read-only view of the bytes would make numba compile a
+            # second signature of every kernel it reaches (a stall mid-run)
+            arrs = [np.frombuffer(raw, "<f8", self.n, off).copy() for off in self.offsets]
+            if math.isfinite(float(arrs[0].sum() + arrs[1].sum() + arrs[2].sum())):
+                sec, nsec = struct.unpack_from("<iI", raw, 4)
+                return JointArrays(sec * 1_000_000_000 + nsec, *arrs)
+        return read_joint_state(_deserialize(raw, JointState), self.required, self.names)
+
+
+class RawArrayReader:
+    """Serialized ``std_msgs/Float64MultiArray`` of ``size`` values -> array: the
+    layout the nodes publish (``joint:q1,...``) at a fixed offset, anything
+    else (a hand-made ``data=[...]`` too) through
+    :func:`~dar_control.nodes.common.validate_float_array`."""
+
+    def __init__(self, size: int = len(JOINT_NAMES), what: str = "data"):
+        from rclpy.serialization import serialize_message
+
+        self.n, self.what = size, what
+        w = _CdrTemplate(serialize_message(ArrayMessage().make(np.zeros(size))))
+        dims = w.take(4, 4)
+        for _ in range(struct.unpack_from("<I", w.blob, dims)[0]):
+            w.string()                                         # label
+            w.take(8, 4)                                       # size, stride
+        w.take(4, 4)                                           # data_offset
+        self.offset = w.doubles()
+        self.size = len(w.blob)
+        self.fixed = w.fixed([(self.offset, self.offset + 8 * size)])
+
+    def read(self, raw: bytes) -> np.ndarray:
+        if len(raw) == self.size and all(raw[a:b] == t for a, b, t in self.fixed):
+            x = np.frombuffer(raw, "<f8", self.n, self.offset).copy()
+            if math.isfinite(float(x.sum())):
+                return x
+        return validate_float_array(_deserialize(raw, Float64MultiArray), self.n, self.what)
+
+
+def _deserialize(raw: bytes, msgtype: Any) -> Any:
+    from rclpy.serialization import deserialize_message
+
+    try:
+        return deserialize_message(raw, msgtype)
+    except Exception as err:  # noqa: BLE001 - whatever the C deserializer raises
+        raise MessageRejected(Reason.UNDECODABLE, f"{len(raw)} bytes do not decode as {msgtype.__name__}: "
+                              f"{err}") from None
 
 
 class Freshness:

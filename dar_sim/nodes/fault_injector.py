@@ -24,10 +24,9 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import DarError
-from dar_control.nodes.common import (STATE_QOS, MessageRejected, RejectCounter, loop_qos, run_node,
-                                      validate_float_array)
+from dar_control.nodes.common import (STATE_QOS, MessageRejected, RejectCounter, loop_qos, run_node)
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.shared import SCENARIO_SPECS, ArrayMessage, read_joint_state, scenario_data
+from dar_control.nodes.shared import SCENARIO_SPECS, ArrayMessage, RawArrayReader, RawJointStateReader, scenario_data
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
 
@@ -58,8 +57,11 @@ class FaultInjectorNode(Node):
         loop = loop_qos(self.lockstep)
         self.applied_pub = self.create_publisher(Float64MultiArray, L.EFFORT_APPLIED, loop)
         self.fault_pub = self.create_publisher(Float64MultiArray, L.FAULT, STATE_QOS)
-        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, loop)
-        self.create_subscription(Float64MultiArray, L.EFFORT_COMMAND, self.on_command, loop)
+        # serialized messages, read by fixed offsets (shared.RawJointStateReader)
+        self.read_state = RawJointStateReader().read
+        self.read_command = RawArrayReader(N_JOINTS, "effort_command").read
+        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, loop, raw=True)
+        self.create_subscription(Float64MultiArray, L.EFFORT_COMMAND, self.on_command, loop, raw=True)
         self.get_logger().info(f"{len(self.injector.faults)} fault(s), enabled = {self.injector.enabled}")
 
     def _load(self, spec: str, kappa: float) -> FaultInjector:
@@ -78,9 +80,9 @@ class FaultInjectorNode(Node):
             self.injector.enabled = bool(changed["enabled"])
             self.get_logger().info(f"faults {'enabled' if self.injector.enabled else 'disabled'}")
 
-    def on_state(self, msg: JointState) -> None:
+    def on_state(self, raw: bytes) -> None:
         try:
-            s = read_joint_state(msg)
+            s = self.read_state(raw)
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
             return
@@ -94,9 +96,9 @@ class FaultInjectorNode(Node):
         self.states.append(s)
         self.pair()
 
-    def on_command(self, msg: Float64MultiArray) -> None:
+    def on_command(self, raw: bytes) -> None:
         try:
-            tau = validate_float_array(msg, N_JOINTS, "effort_command")
+            tau = self.read_command(raw)
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
             return

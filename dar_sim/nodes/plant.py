@@ -20,10 +20,9 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.common import (MessageRejected, RejectCounter, loop_qos, request_stop, run_node,
-                                      validate_float_array)
+from dar_control.nodes.common import (MessageRejected, RejectCounter, loop_qos, request_stop, run_node)
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.shared import SCENARIO_SPECS, Freshness, JointStateMessage
+from dar_control.nodes.shared import SCENARIO_SPECS, Freshness, JointStateMessage, RawArrayReader
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
 
@@ -60,7 +59,8 @@ class PlantNode(Node):
         loop = loop_qos(self.lockstep)
         self.state_pub = self.create_publisher(JointState, L.JOINT_STATES, loop)
         self.clock_pub = self.create_publisher(Clock, L.CLOCK, loop) if self.lockstep else None
-        self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort, loop)
+        self.read_effort = RawArrayReader(N_JOINTS, "effort_applied").read   # serialized, fixed offsets
+        self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort, loop, raw=True)
         self.started = False
         if self.lockstep:
             self.start_timer = self.create_timer(0.05, self.try_start)
@@ -97,9 +97,9 @@ class PlantNode(Node):
         else:
             self.start_timer.cancel()
 
-    def on_effort(self, msg: Float64MultiArray) -> None:
+    def on_effort(self, raw: bytes) -> None:
         try:
-            tau = validate_float_array(msg, N_JOINTS, "effort_applied")
+            tau = self.read_effort(raw)
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
             return

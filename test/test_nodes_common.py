@@ -218,6 +218,33 @@ def test_raw_joint_state_reader_rejects_like_the_message_path(msg, reason):
     assert ei.value.reason == Reason.UNDECODABLE
 
 
+def test_serialized_builders_equal_rclpy_serialization():
+    """What the nodes publish (template bytes) deserializes to what make() builds."""
+    from rclpy.serialization import deserialize_message
+
+    from dar_control.nodes.shared import ArrayMessage, JointStateMessage
+
+    rng = np.random.default_rng(5)
+    js, cmd, rows = JointStateMessage(), ArrayMessage(), ArrayMessage(("stamp", "e", "s"))
+    for _ in range(20):
+        q, v, e = rng.normal(size=(3, 4))
+        ns = int(rng.integers(0, 2**31 - 1)) * 10**9 + int(rng.integers(0, 10**9))
+        back = deserialize_message(js.serialized(ns, q, v, e), JointState)
+        want = js.make(ns, q, v, e)
+        assert list(back.name) == list(want.name) and back.header == want.header
+        for f in ("position", "velocity", "effort"):
+            np.testing.assert_array_equal(getattr(back, f), getattr(want, f))
+        x = rng.normal(size=(3, 4))
+        for builder, values in ((cmd, q), (rows, x)):
+            back = deserialize_message(builder.serialized(values), Float64MultiArray)
+            assert back.layout == builder.make(values).layout
+            np.testing.assert_array_equal(back.data, np.ravel(values))
+    with pytest.raises(ValueError, match="3 values"):
+        cmd.serialized([1.0, 2.0, 3.0])
+    with pytest.raises(ValueError, match="names"):
+        js.serialized(0, q, v, [])
+
+
 def test_raw_array_reader():
     from rclpy.serialization import serialize_message
 

@@ -200,7 +200,7 @@ class MyrioBridgeNode(Node):
         # a fixed offset: reading "now" on both clocks here instead let a GIL wait
         # between the two reads shift stamps by ms, backwards too (measured)
         stamp = max(s.stamp_ns + self._ros_minus_mono_ns, 0)
-        self._pub_js.publish(self._js_msg.make(stamp, s.position, s.velocity, s.effort))
+        self._pub_js.publish(self._js_msg.serialized(stamp, s.position, s.velocity, s.effort))
 
     def _clock_offset_ns(self) -> int:
         """ROS time − monotonic time [ns], from the closest of a few back-to-back reads."""

@@ -134,10 +134,10 @@ class ControllerNode(Node):
         if self.safe:
             self.get_logger().info("inputs fresh again: control resumed")
             self.safe = False
-        self.cmd_pub.publish(self.cmd_msg.make(tau))
+        self.cmd_pub.publish(self.cmd_msg.serialized(tau))
         last = self.core.last
         rows = np.vstack([np.full(N_JOINTS, s.stamp_ns * 1e-9), last.e, last.s, last.U_hat, last.saturated, tau])
-        self.state_pub.publish(self.state_msg.make(rows))
+        self.state_pub.publish(self.state_msg.serialized(rows))
 
     def watchdog(self) -> None:
         # Before the first tick nothing is stale: a controller that never started
@@ -152,10 +152,10 @@ class ControllerNode(Node):
         if not self.safe:
             self.get_logger().warning(f"{why}: sending zero torque")
             self.safe = True
-        self.cmd_pub.publish(self.cmd_msg.make(np.zeros(N_JOINTS)))
+        self.cmd_pub.publish(self.cmd_msg.serialized(np.zeros(N_JOINTS)))
 
     def on_exit(self) -> None:
-        self.cmd_pub.publish(self.cmd_msg.make(np.zeros(N_JOINTS)))
+        self.cmd_pub.publish(self.cmd_msg.serialized(np.zeros(N_JOINTS)))
 
 
 def main(args=None) -> int:

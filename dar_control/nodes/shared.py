@@ -42,6 +42,10 @@ def scenario_data(params_file: str, overrides: dict | None = None) -> dict:
 # Building rclpy messages field by field costs 20-40 us each (every setter
 # checks its value); the builders below keep one message per publisher and
 # refill it, ~1-8 us (measured). publish() serialises at once, so reuse is safe.
+# The nodes publish ``serialized()`` instead: CDR bytes from a template, which
+# publish() passes on without converting a Python message (measured here,
+# no subscriber: 6.1 against 16.0 us for a JointState, 3.5 against 10.8 us
+# for a 4-vector).
 
 def _doubles(x: Any) -> array.array:
     return array.array("d", np.ascontiguousarray(x, dtype=np.float64).tobytes())
@@ -65,10 +69,23 @@ class ArrayMessage:
             dims = [MultiArrayDimension(label="field:" + ",".join(fields), size=nf, stride=nf * nj), jdim]
             self.size = nf * nj
         self.msg = Float64MultiArray(layout=MultiArrayLayout(dim=dims, data_offset=0))
+        self._tmpl: bytearray | None = None
 
     def make(self, values: Any) -> Float64MultiArray:
         self.msg.data = _doubles(values)
         return self.msg
+
+    def serialized(self, values: Any) -> bytes:
+        """:meth:`make`, serialized (CDR) from a template: ``publish()`` takes the
+        bytes as they are (measured: 3.5 us against 10.8 us for the message)."""
+        x = np.ascontiguousarray(values, dtype="<f8").reshape(-1)
+        if x.size != self.size:
+            raise ValueError(f"{x.size} values for a layout of {self.size}")
+        if self._tmpl is None:
+            blob, self._off, _ = array_layout(self.make(np.zeros(self.size)))
+            self._tmpl = bytearray(blob)
+        self._tmpl[self._off:self._off + 8 * self.size] = x.tobytes()
+        return bytes(self._tmpl)
 
 
 class JointStateMessage:
@@ -77,6 +94,7 @@ class JointStateMessage:
     def __init__(self, names: Sequence[str] = JOINT_NAMES):
         self.msg = JointState()
         self.msg.name = list(names)
+        self.names, self._tmpl = tuple(names), None
 
     def make(self, stamp_ns: int, position: Any, velocity: Any = (), effort: Any = ()) -> JointState:
         st = self.msg.header.stamp
@@ -84,6 +102,22 @@ class JointStateMessage:
         m = self.msg
         m.position, m.velocity, m.effort = _doubles(position), _doubles(velocity), _doubles(effort)
         return m
+
+    def serialized(self, stamp_ns: int, position: Any, velocity: Any, effort: Any) -> bytes:
+        """:meth:`make` with every array full, serialized (CDR) from a template:
+        ``publish()`` takes the bytes as they are (6.1 us against 16.0 us)."""
+        n = len(self.names)
+        arrs = [np.ascontiguousarray(x, dtype="<f8").reshape(-1) for x in (position, velocity, effort)]
+        if any(a.size != n for a in arrs):
+            raise ValueError(f"arrays of {[a.size for a in arrs]} values for {n} names")
+        if self._tmpl is None:
+            blob, self._offs, _ = joint_state_layout(self.names)
+            self._tmpl = bytearray(blob)
+        t = self._tmpl
+        struct.pack_into("<iI", t, 4, *divmod(int(stamp_ns), 1_000_000_000))
+        for off, a in zip(self._offs, arrs):
+            t[off:off + 8 * n] = a.tobytes()
+        return bytes(t)
 
 
 def read_joint_state(msg: JointState, required: Sequence[str] = ("position", "velocity"),
@@ -150,23 +184,51 @@ class _CdrTemplate:
         return [(a, b, self.blob[a:b]) for a, b in out]
 
 
+_Runs = list[tuple[int, int, bytes]]
+
+
+def joint_state_layout(names: Sequence[str] = JOINT_NAMES) -> tuple[bytes, list[int], _Runs]:
+    """CDR template of a JointState with ``names`` and every array full, the
+    offsets of position, velocity and effort, and its fixed runs (all but the
+    stamp, at bytes 4-11, and the values)."""
+    from rclpy.serialization import serialize_message
+
+    n = len(names)
+    msg = JointState()
+    msg.name = list(names)
+    msg.position = msg.velocity = msg.effort = [0.0] * n
+    w = _CdrTemplate(serialize_message(msg))
+    stamp = w.take(8, 4)
+    w.string()                                                 # frame_id
+    count = w.take(4, 4)
+    for _ in range(struct.unpack_from("<I", w.blob, count)[0]):
+        w.string()
+    offsets = [w.doubles() for _ in range(3)]
+    return w.blob, offsets, w.fixed([(stamp, stamp + 8)] + [(o, o + 8 * n) for o in offsets])
+
+
+def array_layout(msg: Float64MultiArray) -> tuple[bytes, int, _Runs]:
+    """CDR template of ``msg`` (its layout and data length), the offset of the
+    data and the fixed runs (all but the data)."""
+    from rclpy.serialization import serialize_message
+
+    w = _CdrTemplate(serialize_message(msg))
+    dims = w.take(4, 4)
+    for _ in range(struct.unpack_from("<I", w.blob, dims)[0]):
+        w.string()                                             # label
+        w.take(8, 4)                                           # size, stride
+    w.take(4, 4)                                               # data_offset
+    offset = w.doubles()
+    return w.blob, offset, w.fixed([(offset, offset + 8 * len(msg.data))])
+
+
 class RawJointStateReader:
     """Serialized ``sensor_msgs/JointState`` -> :class:`JointArrays` (see above)."""
 
     def __init__(self, required: Sequence[str] = ("position", "velocity"), names: Sequence[str] = JOINT_NAMES):
-        from rclpy.serialization import serialize_message
-
         self.required, self.names, self.n = tuple(required), tuple(names), len(names)
-        z = np.zeros(self.n)
-        w = _CdrTemplate(serialize_message(JointStateMessage(names).make(0, z, z, z)))
-        stamp = w.take(8, 4)
-        w.string()                                             # frame_id
-        count = w.take(4, 4)
-        for _ in range(struct.unpack_from("<I", w.blob, count)[0]):
-            w.string()
-        self.offsets = [w.doubles() for _ in range(3)]         # position, velocity, effort
-        self.size = len(w.blob)
-        self.fixed = w.fixed([(stamp, stamp + 8)] + [(o, o + 8 * self.n) for o in self.offsets])
+        tmpl, self.offsets, self.fixed = joint_state_layout(names)
+        self.size = len(tmpl)
 
     def read(self, raw: bytes) -> JointArrays:
         if len(raw) == self.size and all(raw[a:b] == t for a, b, t in self.fixed):
@@ -186,18 +248,9 @@ class RawArrayReader:
     :func:`~dar_control.nodes.common.validate_float_array`."""
 
     def __init__(self, size: int = len(JOINT_NAMES), what: str = "data"):
-        from rclpy.serialization import serialize_message
-
         self.n, self.what = size, what
-        w = _CdrTemplate(serialize_message(ArrayMessage().make(np.zeros(size))))
-        dims = w.take(4, 4)
-        for _ in range(struct.unpack_from("<I", w.blob, dims)[0]):
-            w.string()                                         # label
-            w.take(8, 4)                                       # size, stride
-        w.take(4, 4)                                           # data_offset
-        self.offset = w.doubles()
-        self.size = len(w.blob)
-        self.fixed = w.fixed([(self.offset, self.offset + 8 * size)])
+        tmpl, self.offset, self.fixed = array_layout(ArrayMessage().make(np.zeros(size)))
+        self.size = len(tmpl)
 
     def read(self, raw: bytes) -> np.ndarray:
         if len(raw) == self.size and all(raw[a:b] == t for a, b, t in self.fixed):

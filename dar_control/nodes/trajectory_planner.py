@@ -62,7 +62,7 @@ class PlannerNode(Node):
 
     def publish_at(self, stamp_ns: int, t_s: float) -> None:
         q, qd, qdd = self.traj.sample(t_s)
-        self.pub.publish(self.msg.make(stamp_ns, q, qd, qdd))   # effort = q̈_d [rad/s²]
+        self.pub.publish(self.msg.serialized(stamp_ns, q, qd, qdd))   # effort = q̈_d [rad/s²]
 
     def on_clock(self, msg: Clock) -> None:
         ns = stamp_to_ns(msg.clock)

@@ -113,16 +113,16 @@ class FaultInjectorNode(Node):
                 self.t0_ns = s.stamp_ns
             t = (s.stamp_ns - self.t0_ns) * 1e-9
             applied, added = self.injector.apply(t, s.position, s.velocity, tau)
-            self.applied_pub.publish(self.applied_msg.make(applied))
+            self.applied_pub.publish(self.applied_msg.serialized(applied))
             eta = np.zeros(N_JOINTS)
             if self.injector.enabled:
                 for f in self.injector.faults:
                     eta[f.joint - 1] = max(eta[f.joint - 1], f.evolution(t))
             rows = np.vstack([np.full(N_JOINTS, s.stamp_ns * 1e-9), added, eta])
-            self.fault_pub.publish(self.fault_msg.make(rows))
+            self.fault_pub.publish(self.fault_msg.serialized(rows))
 
     def on_exit(self) -> None:
-        self.applied_pub.publish(self.applied_msg.make(np.zeros(N_JOINTS)))
+        self.applied_pub.publish(self.applied_msg.serialized(np.zeros(N_JOINTS)))
 
 
 def main(args=None) -> int:

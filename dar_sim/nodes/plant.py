@@ -74,7 +74,7 @@ class PlantNode(Node):
             ns = self.k * self.dt_ns if self.lockstep else self.get_clock().now().nanoseconds
         # the state first: it is on the loop's critical path (plant -> controller
         # -> fault injector -> plant); /clock only feeds the one-step-ahead planner
-        self.state_pub.publish(self.state_msg.make(ns, self.plant.q, self.plant.qdot, self.tau))
+        self.state_pub.publish(self.state_msg.serialized(ns, self.plant.q, self.plant.qdot, self.tau))
         if self.clock_pub is not None:
             self.clock_msg.clock.sec, self.clock_msg.clock.nanosec = divmod(ns, 1_000_000_000)
             self.clock_pub.publish(self.clock_msg)

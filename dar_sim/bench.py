@@ -14,11 +14,13 @@ full_memory_gl_step_us_at_1e5
     100 s at 1 kHz.
 offline_real_time_factor
     simulated time / wall time of the default offline scenario.
-lockstep_steps_per_s, bare_ring_steps_per_s
+lockstep_steps_per_s, bare_ring_steps_per_s, lockstep_cpu_us_per_step
     steps per second of the full node graph in lockstep (4 processes:
     plant, fault injector, controller, planner; from the plant's progress
     log) and laps per second of a bare 4-process rclpy ring with no work,
-    measured in the same run (dar_sim.ros_bench).
+    measured in the same run (dar_sim.ros_bench); the graph's CPU per step
+    (the four processes, /proc): this VM's speed drifts by up to 2x within
+    an hour with no steal shown, and CPU per step drifts less.
 realtime_on_time_fraction_500hz / _1khz, bare_loop_on_time_fraction_500hz / _1khz
     fraction of /dar/joint_states intervals within ±20 % of the period with
     the graph in realtime mode, beside a bare two-process timer loop: this VM
@@ -123,8 +125,9 @@ def _graph(mode: str, seconds: float, rate_hz: float = 1000.0):
         procs = [NodeProc("plant", [_exe("plant"), *_ros_args({"mode": mode, "duration_s": seconds,
                                                                  "rate_hz": rate_hz, "min_subscribers": 2})],
                           tmp / "plant.log"),
-                 NodeProc("fault_injector", [_exe("fault_injector"), *_ros_args(st)], tmp / "fi.log"),
-                 NodeProc("controller", [_exe("controller"), *_ros_args(st)], tmp / "c.log"),
+                 # on stamps, not on /clock, as in the session (session.node_commands)
+                 NodeProc("fault_injector", [_exe("fault_injector"), *_ros_args({"mode": mode})], tmp / "fi.log"),
+                 NodeProc("controller", [_exe("controller"), *_ros_args({"mode": mode})], tmp / "c.log"),
                  NodeProc("trajectory_planner", [_exe("trajectory_planner"), *_ros_args({**st, "rate_hz": rate_hz})],
                           tmp / "tp.log")]
         try:
@@ -139,17 +142,46 @@ def _graph(mode: str, seconds: float, rate_hz: float = 1000.0):
     return run()
 
 
+def _cpu_s(pid: int) -> float | None:
+    """User + system CPU time of a process [s] (Linux /proc), None once it is gone."""
+    import os
+
+    try:
+        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    except OSError:
+        return None
+    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
+
+
 def bench_lockstep(seconds: float = 4.0) -> dict:
+    """Steps per second of the lockstep graph and its CPU per step (all four
+    processes, from /proc) between the plant's second and last progress marks."""
     import re
 
+    pat = re.compile(r"\[(\d+\.\d+)\] \[plant\]: progress t = ([0-9.]+) s")
+    samples = []                      # (sim time of the last mark, total CPU [s]) when a new mark shows up
     with _graph("lockstep", seconds) as (_, procs):
-        code = procs[0].proc.wait(timeout=120 + seconds * 20)
+        deadline = time.monotonic() + 120 + seconds * 20
+        seen = 0
+        while procs[0].proc.poll() is None and time.monotonic() < deadline:
+            marks = pat.findall(procs[0].log.read_text())
+            if len(marks) > seen:
+                seen = len(marks)
+                cpu = [_cpu_s(p.proc.pid) for p in procs]
+                if None not in cpu:
+                    samples.append((float(marks[-1][1]), sum(cpu)))
+            time.sleep(0.01)
+        code = procs[0].proc.wait(timeout=30)
         text = procs[0].log.read_text()
-    marks = [(float(w), float(t)) for w, t in re.findall(r"\[(\d+\.\d+)\] \[plant\]: progress t = ([0-9.]+) s", text)]
+    marks = [(float(w), float(t)) for w, t in pat.findall(text)]
     if code != 0 or len(marks) < 3:
         return {"lockstep_steps_per_s": None}
     (w0, t0), (w1, t1) = marks[1], marks[-1]          # skip the first quarter second (start-up)
-    return {"lockstep_steps_per_s": (t1 - t0) / 1e-3 / (w1 - w0)}
+    out = {"lockstep_steps_per_s": (t1 - t0) / 1e-3 / (w1 - w0)}
+    mid = [x for x in samples if x[0] >= t0]
+    if len(mid) >= 2 and mid[-1][0] > mid[0][0]:
+        out["lockstep_cpu_us_per_step"] = (mid[-1][1] - mid[0][1]) / ((mid[-1][0] - mid[0][0]) / 1e-3) * 1e6
+    return out
 
 
 def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2) -> float | None:

@@ -115,12 +115,15 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
     sim_time = mode == "lockstep"
     common = {"mode": mode, "params_file": params_file or ""}
     st = {"use_sim_time": sim_time}
-    ctrl = {**common, **st, "controller": options.controller}
+    # the controller and the fault injector read no clock: in lockstep they run
+    # on the stamps of the states they answer (sim time), and use_sim_time
+    # would only subscribe each to /clock (docs/topics.md, "Time")
+    ctrl = {**common, "controller": options.controller}
     if options.alpha is not None:
         ctrl["alpha"] = options.alpha
     if options.adaptation is not None:
         ctrl["adaptation"] = options.adaptation
-    faults = {**common, **st, "faults": options.faults}
+    faults = {**common, "faults": options.faults}
     if options.kappa is not None:
         faults["kappa"] = options.kappa
     plan = {**common, **st}

@@ -11,8 +11,9 @@ NODES = (
     {"executable": "recorder", "name": "recorder", "sim_time": True,
      "parameters": {"output": "runs/launch"}},
     {"executable": "plant", "name": "plant", "sim_time": False, "parameters": {}},
-    {"executable": "fault_injector", "name": "fault_injector", "sim_time": True, "parameters": {}},
-    {"executable": "controller", "name": "controller", "sim_time": True, "parameters": {}},
+    # no clock read: they run on the stamps of the states they answer (docs/topics.md, "Time")
+    {"executable": "fault_injector", "name": "fault_injector", "sim_time": False, "parameters": {}},
+    {"executable": "controller", "name": "controller", "sim_time": False, "parameters": {}},
     {"executable": "trajectory_planner", "name": "trajectory_planner", "sim_time": True, "parameters": {}},
 )
 PARAMS_FILE = "nodes.yaml"     # in share/dar_aifo/config

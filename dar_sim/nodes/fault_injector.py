@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import DarError
-from dar_control.nodes.common import (STATE_QOS, MessageRejected, RejectCounter, loop_qos, run_node)
+from dar_control.nodes.common import STATE_QOS, MessageRejected, RejectCounter, loop_qos, run_node
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.nodes.shared import SCENARIO_SPECS, ArrayMessage, RawArrayReader, RawJointStateReader, scenario_data
 from dar_control.params import N_JOINTS

@@ -20,11 +20,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.common import (MessageRejected, RejectCounter, loop_qos, request_stop, run_node)
+from dar_control.nodes.common import MessageRejected, RejectCounter, loop_qos, request_stop, run_node
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.nodes.shared import SCENARIO_SPECS, Freshness, JointStateMessage, RawArrayReader
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
+from dar_control.recording.msgdefs import encode_clock
 
 from ..scenario import RunOptions, build_scenario
 
@@ -55,7 +56,7 @@ class PlantNode(Node):
         self.tau = np.zeros(N_JOINTS)
         self.rejects = RejectCounter(self.get_logger())
         self.cmd_fresh = Freshness(self.p["stale_timeout_s"])
-        self.state_msg, self.clock_msg = JointStateMessage(), Clock()
+        self.state_msg = JointStateMessage()
         loop = loop_qos(self.lockstep)
         self.state_pub = self.create_publisher(JointState, L.JOINT_STATES, loop)
         self.clock_pub = self.create_publisher(Clock, L.CLOCK, loop) if self.lockstep else None
@@ -76,8 +77,7 @@ class PlantNode(Node):
         # -> fault injector -> plant); /clock only feeds the one-step-ahead planner
         self.state_pub.publish(self.state_msg.serialized(ns, self.plant.q, self.plant.qdot, self.tau))
         if self.clock_pub is not None:
-            self.clock_msg.clock.sec, self.clock_msg.clock.nanosec = divmod(ns, 1_000_000_000)
-            self.clock_pub.publish(self.clock_msg)
+            self.clock_pub.publish(encode_clock(ns))       # CDR bytes, as the state (shared.serialized)
 
     def try_start(self) -> None:
         """Lockstep t = 0: once the joint-state subscribers are matched, publish

@@ -128,7 +128,7 @@ def _graph(mode: str, seconds: float, rate_hz: float = 1000.0):
                  # on stamps, not on /clock, as in the session (session.node_commands)
                  NodeProc("fault_injector", [_exe("fault_injector"), *_ros_args({"mode": mode})], tmp / "fi.log"),
                  NodeProc("controller", [_exe("controller"), *_ros_args({"mode": mode})], tmp / "c.log"),
-                 NodeProc("trajectory_planner", [_exe("trajectory_planner"), *_ros_args({**st, "rate_hz": rate_hz})],
+                 NodeProc("trajectory_planner", [_exe("trajectory_planner"), *_ros_args(st)],   # its 250 Hz default
                           tmp / "tp.log")]
         try:
             for p in procs:

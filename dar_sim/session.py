@@ -1,8 +1,9 @@
 """The simulation session: every node as its own process over real DDS.
 
-``run_session(options, mode, record_dir)`` starts the recorder, the plant (or
-the myRIO bridge + emulator), the fault injector, the controller and the
-planner, waits for the scenario to end (the plant stops itself), stops the
+``run_session(options, mode, record_dir)`` starts the recorder, the fault
+injector, the controller and the planner, waits until the recorder has
+matched their topics, then starts the plant (or the myRIO bridge +
+emulator), waits for the scenario to end (the plant stops itself), stops the
 nodes (SIGINT, then SIGTERM, then SIGKILL, each with a timeout), finalises
 the recording and computes the metrics from it (the same code and JSON as the
 offline mode). Ctrl-C stops everything cleanly and keeps the recording.
@@ -184,8 +185,7 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     if status is not None:
         status.unlink(missing_ok=True)   # a previous run's "done" would end this one at once
     try:
-        for p in procs:
-            p.start(env)
+        _start_recorded_first(procs, env, plant_proc)
         while plant_proc.poll() is None and not _emulated_done(status, scn.duration):
             dead = [p for p in procs if p.poll() is not None and p is not plant_proc]
             if dead:
@@ -214,6 +214,40 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
         raise SessionError(f"node(s) exited with errors: {bad} (logs in {logs})")
     return {"bag": record_dir, "wall_time_s": time.monotonic() - t0, "codes": codes, "config": config, "mode": mode,
             "logs": logs, "steps": scn.steps, "sim_time_s": scn.duration}
+
+
+#: what the nodes started before the plant side publish (the recorder must have them before the loop runs)
+_GRAPH_TOPICS = ("/dar/reference", "/dar/effort_command", "/dar/controller_state", "/dar/effort_applied",
+                 "/dar/fault")
+
+
+def _start_recorded_first(procs: Sequence[NodeProc], env: dict, plant_proc: NodeProc,
+                          timeout_s: float = 60.0) -> None:
+    """Start the recorder and the graph, wait until the recorder has matched
+    the graph's topics, then start the plant side. A reader matches each
+    writer on its own schedule, at times seconds after the others (the
+    recorder's effort_command 1.3 s late, seen here): a short realtime run
+    started at once could end before its commands were recorded, and a
+    lockstep run lose its first commands (the plant's start gate counts its
+    own readers only; the recorder's readers are volatile)."""
+    from dar_control.nodes.recorder import matched_topics
+
+    recorder, plant_side = procs[0], [p for p in procs if p is plant_proc or p.name == "myrio_bridge"]
+    for p in procs:
+        if p not in plant_side:
+            p.start(env)
+    deadline = time.monotonic() + timeout_s
+    while not set(_GRAPH_TOPICS) <= matched_topics(recorder.log.read_text(errors="replace")):
+        dead = [p for p in procs if p.proc is not None and p.poll() is not None]
+        if dead:
+            raise SessionError(f"node {dead[0].name} exited with code {dead[0].code}:\n{dead[0].tail()}")
+        if time.monotonic() > deadline:
+            print(f"dar-sim: warning: the recorder has not matched every topic after {timeout_s:.0f} s; "
+                  "starting anyway", file=sys.stderr)
+            break
+        time.sleep(0.1)                              # a supervisor poll, not a test wait
+    for p in plant_side:
+        p.start(env)
 
 
 def _emulated_done(status: Path | None, duration: float) -> bool:

@@ -44,6 +44,10 @@ class PlannerNode(Node):
         over = {"trajectory": {"arc_angle_deg": self.p["arc_angle_deg"]}} if self.p["arc_angle_deg"] else None
         data = scenario_data(self.p["params_file"], over)
         self.traj = PaperTrajectory(RobotParams.from_dict(data["robot"]), PathParams.from_dict(data["trajectory"]))
+        # the IK kernel loaded (compiled, on a fresh checkout) before the node
+        # spins, as the other nodes' warm_up(): else the first /clock tick waits
+        # for the compiler, minutes on a loaded 2-core machine (seen in CI)
+        self.traj.sample(0.0)
         self.dt_ns = int(round(float(data.get("sim", {}).get("dt", 1e-3)) * 1e9))
         self.last_ns = None
         self.msg = JointStateMessage()

@@ -186,11 +186,12 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
         status.unlink(missing_ok=True)   # a previous run's "done" would end this one at once
     try:
         _start_recorded_first(procs, env, plant_proc)
+        t_plant = time.monotonic()                   # the budget is the plant side's: start-up and run
         while plant_proc.poll() is None and not _emulated_done(status, scn.duration):
             dead = [p for p in procs if p.poll() is not None and p is not plant_proc]
             if dead:
                 raise SessionError(f"node {dead[0].name} exited with code {dead[0].code}:\n{dead[0].tail()}")
-            if time.monotonic() - t0 > budget:
+            if time.monotonic() - t_plant > budget:
                 raise SessionError(f"the scenario did not finish within {budget:.0f} s:\n{plant_proc.tail()}")
             if bar is not None:
                 bar.update(_sim_time(plant_proc.log) - bar.n)
@@ -222,7 +223,7 @@ _GRAPH_TOPICS = ("/dar/reference", "/dar/effort_command", "/dar/controller_state
 
 
 def _start_recorded_first(procs: Sequence[NodeProc], env: dict, plant_proc: NodeProc,
-                          timeout_s: float = 60.0) -> None:
+                          timeout_s: float = 180.0) -> None:
     """Start the recorder and the graph, wait until the recorder has matched
     the graph's topics, then start the plant side. A reader matches each
     writer on its own schedule, at times seconds after the others (the

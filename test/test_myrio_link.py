@@ -265,14 +265,16 @@ def rig(ros_env, tmp_path):
             self.node = ros_env.start_module("dar_control.hardware.bridge_node", *args, name="myrio_bridge")
             return self.node
 
-        def status(self, pred, timeout=15.0, clear=True):
+        # 60 s: the first wait also covers the bridge's start-up, which took
+        # over 15 s on a fresh checkout in a slow phase of the CI VM
+        def status(self, pred, timeout=60.0, clear=True):
             if clear:
                 self.probe.clear(self.ST)
             msg = self.probe.wait_for_messages(self.ST, float_array_type, 1, timeout,
                                                predicate=lambda m: pred(_status(m)))[0]
             return _status(msg)
 
-        def joint_states(self, n=1, timeout=15.0, clear=True):
+        def joint_states(self, n=1, timeout=60.0, clear=True):
             if clear:
                 self.probe.clear(self.JS)
             return self.probe.wait_for_messages(self.JS, joint_state_type, n, timeout)

@@ -14,6 +14,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
 from dar_control.params import deep_update, load_yaml
+from dar_control.recording import msgdefs
 from dar_control.recording.layout import JOINT_NAMES
 
 from .common import JointArrays, MessageRejected, Reason, validate_float_array, validate_joint_state
@@ -42,10 +43,10 @@ def scenario_data(params_file: str, overrides: dict | None = None) -> dict:
 # Building rclpy messages field by field costs 20-40 us each (every setter
 # checks its value); the builders below keep one message per publisher and
 # refill it, ~1-8 us (measured). publish() serialises at once, so reuse is safe.
-# The nodes publish ``serialized()`` instead: CDR bytes from a template, which
+# The nodes publish ``serialized()`` instead: CDR bytes from the recording's
+# template encoders (msgdefs.JointStateEncoder / MultiArrayEncoder), which
 # publish() passes on without converting a Python message (measured here,
-# no subscriber: 6.1 against 16.0 us for a JointState, 3.5 against 10.8 us
-# for a 4-vector).
+# no subscriber: a JointState 16.0 us as a message, 6.1 us as bytes).
 
 def _doubles(x: Any) -> array.array:
     return array.array("d", np.ascontiguousarray(x, dtype=np.float64).tobytes())
@@ -69,23 +70,17 @@ class ArrayMessage:
             dims = [MultiArrayDimension(label="field:" + ",".join(fields), size=nf, stride=nf * nj), jdim]
             self.size = nf * nj
         self.msg = Float64MultiArray(layout=MultiArrayLayout(dim=dims, data_offset=0))
-        self._tmpl: bytearray | None = None
+        jd = ("joint", tuple(joints))
+        self.encoder = msgdefs.MultiArrayEncoder(nj, [jd]) if fields is None else \
+            msgdefs.MultiArrayEncoder((len(fields), nj), [("field", tuple(fields)), jd])
 
     def make(self, values: Any) -> Float64MultiArray:
         self.msg.data = _doubles(values)
         return self.msg
 
     def serialized(self, values: Any) -> bytes:
-        """:meth:`make`, serialized (CDR) from a template: ``publish()`` takes the
-        bytes as they are (measured: 3.5 us against 10.8 us for the message)."""
-        x = np.ascontiguousarray(values, dtype="<f8").reshape(-1)
-        if x.size != self.size:
-            raise ValueError(f"{x.size} values for a layout of {self.size}")
-        if self._tmpl is None:
-            blob, self._off, _ = array_layout(self.make(np.zeros(self.size)))
-            self._tmpl = bytearray(blob)
-        self._tmpl[self._off:self._off + 8 * self.size] = x.tobytes()
-        return bytes(self._tmpl)
+        """:meth:`make`, serialized (CDR): ``publish()`` takes the bytes as they are."""
+        return self.encoder.encode(values)
 
 
 class JointStateMessage:
@@ -94,7 +89,7 @@ class JointStateMessage:
     def __init__(self, names: Sequence[str] = JOINT_NAMES):
         self.msg = JointState()
         self.msg.name = list(names)
-        self.names, self._tmpl = tuple(names), None
+        self.encoder = msgdefs.JointStateEncoder(names)
 
     def make(self, stamp_ns: int, position: Any, velocity: Any = (), effort: Any = ()) -> JointState:
         st = self.msg.header.stamp
@@ -104,20 +99,12 @@ class JointStateMessage:
         return m
 
     def serialized(self, stamp_ns: int, position: Any, velocity: Any, effort: Any) -> bytes:
-        """:meth:`make` with every array full, serialized (CDR) from a template:
-        ``publish()`` takes the bytes as they are (6.1 us against 16.0 us)."""
-        n = len(self.names)
-        arrs = [np.ascontiguousarray(x, dtype="<f8").reshape(-1) for x in (position, velocity, effort)]
-        if any(a.size != n for a in arrs):
-            raise ValueError(f"arrays of {[a.size for a in arrs]} values for {n} names")
-        if self._tmpl is None:
-            blob, self._offs, _ = joint_state_layout(self.names)
-            self._tmpl = bytearray(blob)
-        t = self._tmpl
-        struct.pack_into("<iI", t, 4, *divmod(int(stamp_ns), 1_000_000_000))
-        for off, a in zip(self._offs, arrs):
-            t[off:off + 8 * n] = a.tobytes()
-        return bytes(t)
+        """:meth:`make` with every array full, serialized (CDR): ``publish()``
+        takes the bytes as they are."""
+        n = len(self.encoder.names)
+        if not np.size(position) == np.size(velocity) == np.size(effort) == n:
+            raise ValueError(f"arrays of {[np.size(x) for x in (position, velocity, effort)]} values for {n} names")
+        return self.encoder.encode(int(stamp_ns), position, velocity, effort)
 
 
 def read_joint_state(msg: JointState, required: Sequence[str] = ("position", "velocity"),
@@ -143,83 +130,22 @@ def read_joint_state(msg: JointState, required: Sequence[str] = ("position", "ve
 # ~75 us more per message here than one that hands the serialized bytes
 # (measured: ``python -m dar_sim.ros_bench reads``). The readers below take the bytes: a message
 # laid out like the ones our nodes publish (the same names, every array full,
-# no frame_id, little-endian CDR) is read at fixed offsets, bytes outside the
-# stamp and the values compared with a template; anything else goes through
+# no frame_id, little-endian CDR) is read at fixed offsets, its layout bytes
+# (msgdefs.parse_*: counts and strings, not padding) compared with a
+# template's; anything else goes through
 # rclpy's deserializer and the full checks, so a malformed message is
 # rejected with the same reason as before.
 
-class _CdrTemplate:
-    """Where the bytes that carry meaning lie in a little-endian CDR message of
-    a fixed shape: walking it with the CDR alignment rules marks padding
-    (whatever the serializer left there, often not zero) as free."""
-
-    def __init__(self, blob: bytes):
-        self.blob, self.pos, self.runs = blob, 4, [(0, 4)]      # encapsulation header (0x00 0x01: CDR_LE)
-
-    def take(self, size: int, align: int = 1) -> int:
-        self.pos += -(self.pos - 4) % align                    # alignment counts from the end of the header
-        at = self.pos
-        self.runs.append((at, at + size))
-        self.pos += size
-        return at
-
-    def string(self) -> None:
-        n = struct.unpack_from("<I", self.blob, self.take(4, 4))[0]
-        self.take(n)
-
-    def doubles(self) -> int:
-        n = struct.unpack_from("<I", self.blob, self.take(4, 4))[0]
-        return self.take(8 * n, 8)
-
-    def fixed(self, free: Sequence[tuple[int, int]]) -> list[tuple[int, int, bytes]]:
-        """The meaningful runs outside ``free`` (the values read per message), merged."""
-        out: list[list[int]] = []
-        for a, b in sorted(self.runs):
-            if any(a >= fa and b <= fb for fa, fb in free):
-                continue
-            if out and out[-1][1] == a:
-                out[-1][1] = b
-            else:
-                out.append([a, b])
-        return [(a, b, self.blob[a:b]) for a, b in out]
-
-
-_Runs = list[tuple[int, int, bytes]]
-
-
-def joint_state_layout(names: Sequence[str] = JOINT_NAMES) -> tuple[bytes, list[int], _Runs]:
-    """CDR template of a JointState with ``names`` and every array full, the
-    offsets of position, velocity and effort, and its fixed runs (all but the
-    stamp, at bytes 4-11, and the values)."""
-    from rclpy.serialization import serialize_message
-
-    n = len(names)
-    msg = JointState()
-    msg.name = list(names)
-    msg.position = msg.velocity = msg.effort = [0.0] * n
-    w = _CdrTemplate(serialize_message(msg))
-    stamp = w.take(8, 4)
-    w.string()                                                 # frame_id
-    count = w.take(4, 4)
-    for _ in range(struct.unpack_from("<I", w.blob, count)[0]):
-        w.string()
-    offsets = [w.doubles() for _ in range(3)]
-    return w.blob, offsets, w.fixed([(stamp, stamp + 8)] + [(o, o + 8 * n) for o in offsets])
-
-
-def array_layout(msg: Float64MultiArray) -> tuple[bytes, int, _Runs]:
-    """CDR template of ``msg`` (its layout and data length), the offset of the
-    data and the fixed runs (all but the data)."""
-    from rclpy.serialization import serialize_message
-
-    w = _CdrTemplate(serialize_message(msg))
-    dims = w.take(4, 4)
-    for _ in range(struct.unpack_from("<I", w.blob, dims)[0]):
-        w.string()                                             # label
-        w.take(8, 4)                                           # size, stride
-    w.take(4, 4)                                               # data_offset
-    offset = w.doubles()
-    return w.blob, offset, w.fixed([(offset, offset + 8 * len(msg.data))])
+def _fixed_runs(tmpl: bytes, keep: Sequence[tuple[int, int]]) -> list[tuple[int, int, bytes]]:
+    """(start, end, bytes) of the template's layout bytes: the encapsulation
+    header and ``keep`` (msgdefs' layout ranges), adjacent ranges merged."""
+    runs: list[list[int]] = []
+    for a, b in sorted([(0, 4), *keep]):
+        if runs and runs[-1][1] == a:
+            runs[-1][1] = b
+        else:
+            runs.append([a, b])
+    return [(a, b, tmpl[a:b]) for a, b in runs]
 
 
 class RawJointStateReader:
@@ -227,7 +153,11 @@ class RawJointStateReader:
 
     def __init__(self, required: Sequence[str] = ("position", "velocity"), names: Sequence[str] = JOINT_NAMES):
         self.required, self.names, self.n = tuple(required), tuple(names), len(names)
-        tmpl, self.offsets, self.fixed = joint_state_layout(names)
+        z = np.zeros(self.n)
+        tmpl = msgdefs.JointStateEncoder(names).encode(0, z, z, z)
+        lay = msgdefs.parse_joint_state(tmpl)                  # keep: counts and strings, not padding
+        self.offsets = [off for off, _ in lay.arrays]
+        self.fixed = _fixed_runs(tmpl, lay.keep)
         self.size = len(tmpl)
 
     def read(self, raw: bytes) -> JointArrays:
@@ -249,7 +179,10 @@ class RawArrayReader:
 
     def __init__(self, size: int = len(JOINT_NAMES), what: str = "data"):
         self.n, self.what = size, what
-        tmpl, self.offset, self.fixed = array_layout(ArrayMessage().make(np.zeros(size)))
+        tmpl = ArrayMessage().serialized(np.zeros(size))
+        lay = msgdefs.parse_multiarray(tmpl)
+        self.offset = lay.data[0]
+        self.fixed = _fixed_runs(tmpl, lay.keep)
         self.size = len(tmpl)
 
     def read(self, raw: bytes) -> np.ndarray:

@@ -13,7 +13,6 @@ a command older than ``stale_timeout_s`` is then replaced by zero torque.
 """
 from __future__ import annotations
 
-
 import numpy as np
 from rclpy.node import Node
 from rosgraph_msgs.msg import Clock
@@ -71,8 +70,9 @@ class PlantNode(Node):
         self.get_logger().info(f"{self.steps} steps of {self.dt * 1e3:g} ms, mode = {self.p['mode']}")
 
     def publish_state(self, ns: int | None = None) -> None:
+        """The state at ``ns`` (lockstep: default k dt; realtime passes the instant it integrated to)."""
         if ns is None:
-            ns = self.k * self.dt_ns if self.lockstep else self.get_clock().now().nanoseconds
+            ns = self.k * self.dt_ns
         # the state first: it is on the loop's critical path (plant -> controller
         # -> fault injector -> plant); /clock only feeds the one-step-ahead planner
         self.state_pub.publish(self.state_msg.serialized(ns, self.plant.q, self.plant.qdot, self.tau))

@@ -26,6 +26,7 @@ myrio_bridge:
     reconnect_max_s: 2.0        # ... up to this
     # ---- enable / e-stop (settable at runtime: ros2 param set /myrio_bridge enabled true)
     enabled: false              # drive the motors; a false -> true edge also clears latches
+    min_subscribers: 0          # joint_states readers to wait for before enabled drives (dar-sim: 3)
     estop: false                # latch the myRIO's e-stop (clear: estop false, then enabled false -> true)
     rearm_after_watchdog: true  # clear a WATCHDOG latch by itself while enabled
     torque_limit: [0.5, 0.5, 0.5, 0.5]   # |τ| per joint, convention A [N m]; bring-up value,

@@ -145,7 +145,7 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
                "--control", f"{link}.ctl"] + (["--params", params_file] if params_file else [])
         nodes.append(("myrio_emulator", emu))
         nodes.append(("myrio_bridge", [_exe("myrio_bridge"), *_ros_args(
-            {"port": str(link), "enabled": True, "stale_ms": 50.0, "use_sim_time": False})]))
+            {"port": str(link), "enabled": True, "stale_ms": 50.0, "use_sim_time": False, "min_subscribers": 3})]))
     else:
         raise SessionError(f"--plant {plant!r} is unknown; allowed {list(PLANTS)}")
     nodes += [("fault_injector", [_exe("fault_injector"), *_ros_args(faults)]),
@@ -185,12 +185,10 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     if status is not None:
         status.unlink(missing_ok=True)   # a previous run's "done" would end this one at once
     try:
-        _start_recorded_first(procs, env, plant_proc)
+        _start_recorded_first(procs, env)
         t_plant = time.monotonic()                   # the budget is the plant side's: start-up and run
         while plant_proc.poll() is None and not _emulated_done(status, scn.duration):
-            dead = [p for p in procs if p.poll() is not None and p is not plant_proc]
-            if dead:
-                raise SessionError(f"node {dead[0].name} exited with code {dead[0].code}:\n{dead[0].tail()}")
+            _raise_if_dead(procs, but=plant_proc)
             if time.monotonic() - t_plant > budget:
                 raise SessionError(f"the scenario did not finish within {budget:.0f} s:\n{plant_proc.tail()}")
             if bar is not None:
@@ -217,13 +215,17 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
             "logs": logs, "steps": scn.steps, "sim_time_s": scn.duration}
 
 
-#: what the nodes started before the plant side publish (the recorder must have them before the loop runs)
-_GRAPH_TOPICS = ("/dar/reference", "/dar/effort_command", "/dar/controller_state", "/dar/effort_applied",
-                 "/dar/fault")
+#: the processes behind /dar/effort_applied, started last
+_PLANT_SIDE = ("plant", "myrio_emulator", "myrio_bridge")
 
 
-def _start_recorded_first(procs: Sequence[NodeProc], env: dict, plant_proc: NodeProc,
-                          timeout_s: float = 180.0) -> None:
+def _raise_if_dead(procs: Sequence[NodeProc], but: NodeProc | None = None) -> None:
+    dead = [p for p in procs if p is not but and p.poll() is not None]
+    if dead:
+        raise SessionError(f"node {dead[0].name} exited with code {dead[0].code}:\n{dead[0].tail()}")
+
+
+def _start_recorded_first(procs: Sequence[NodeProc], env: dict, timeout_s: float = 180.0) -> None:
     """Start the recorder and the graph, wait until the recorder has matched
     the graph's topics, then start the plant side. A reader matches each
     writer on its own schedule, at times seconds after the others (the
@@ -232,23 +234,25 @@ def _start_recorded_first(procs: Sequence[NodeProc], env: dict, plant_proc: Node
     lockstep run lose its first commands (the plant's start gate counts its
     own readers only; the recorder's readers are volatile)."""
     from dar_control.nodes.recorder import matched_topics
+    from dar_control.recording import layout as L
 
-    recorder, plant_side = procs[0], [p for p in procs if p is plant_proc or p.name == "myrio_bridge"]
-    for p in procs:
-        if p not in plant_side:
-            p.start(env)
+    # what the nodes started first publish
+    graph_topics = {L.REFERENCE, L.EFFORT_COMMAND, L.CONTROLLER_STATE, L.EFFORT_APPLIED, L.FAULT}
+    recorder = procs[0]
+    first = [p for p in procs if p.name not in _PLANT_SIDE]
+    for p in first:
+        p.start(env)
     deadline = time.monotonic() + timeout_s
-    while not set(_GRAPH_TOPICS) <= matched_topics(recorder.log.read_text(errors="replace")):
-        dead = [p for p in procs if p.proc is not None and p.poll() is not None]
-        if dead:
-            raise SessionError(f"node {dead[0].name} exited with code {dead[0].code}:\n{dead[0].tail()}")
+    while not graph_topics <= matched_topics(recorder.log.read_text(errors="replace")):
+        _raise_if_dead(first)
         if time.monotonic() > deadline:
             print(f"dar-sim: warning: the recorder has not matched every topic after {timeout_s:.0f} s; "
                   "starting anyway", file=sys.stderr)
             break
         time.sleep(0.1)                              # a supervisor poll, not a test wait
-    for p in plant_side:
-        p.start(env)
+    for p in procs:
+        if p.name in _PLANT_SIDE:
+            p.start(env)
 
 
 def _emulated_done(status: Path | None, duration: float) -> bool:

@@ -387,3 +387,16 @@ def test_every_hardware_yaml_key_is_a_declared_parameter():
     assert set(flat) <= names, sorted(set(flat) - names)
     assert names <= set(flat), sorted(names - set(flat))    # the file documents every parameter
 
+
+
+@pytest.mark.ros
+def test_bridge_holds_the_outputs_until_its_joint_states_have_their_readers(rig, ros_env):
+    """min_subscribers: `enabled` drives only once that many readers listen (the
+    session's recorder, controller and fault injector), so no loop runs unrecorded."""
+    rig.start()
+    rig.bridge("enabled:=true", "min_subscribers:=2")
+    rig.joint_states(3)                                        # the rig's probe: one reader
+    assert rig.status(lambda s: s["configured"] == 1)["enabled"] == 0
+    second = ros_env.probe("second_reader")
+    second.subscribe(rig.JS, rig.JointState)
+    assert rig.status(lambda s: s["enabled"] == 1)["enabled"] == 1

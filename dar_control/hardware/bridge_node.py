@@ -70,6 +70,8 @@ SPECS: tuple[ParamSpec, ...] = (
     ParamSpec("reconnect_initial_s", 0.05, "first reconnect delay; doubles per failure [s]", range=(0.001, 60.0), **_RO),
     ParamSpec("reconnect_max_s", 2.0, "longest reconnect delay [s]", range=(0.001, 600.0), **_RO),
     ParamSpec("enabled", False, "drive the motors; a false->true edge also clears the myRIO latches"),
+    ParamSpec("min_subscribers", 0, "joint_states readers to wait for before 'enabled' drives the motors (a "
+              "session: controller, fault injector, recorder; 0: none) [-]", range=(0, 32), **_RO),
     ParamSpec("estop", False, "latch the myRIO e-stop (clear: estop false, then enabled false->true)"),
     ParamSpec("rearm_after_watchdog", True, "clear a WATCHDOG latch automatically while enabled", **_RO),
     ParamSpec("torque_limit", [5.0] * 4, "|torque| limit per joint, convention A [N m]", range=(0.0, 100.0), **_4),
@@ -81,7 +83,8 @@ SPECS: tuple[ParamSpec, ...] = (
               "less robust to loop delay) [ms]", range=(0.5, 100.0), **_RO),
     ParamSpec("params_file", "", "scenario YAML whose robot section is the observer's nominal model "
               "('' = the packaged config/paper.yaml)", **_RO),
-    ParamSpec("position_cutoff_hz", 50.0, "lowpass filter: cut-off on q, 0 = off (raw counts chatter) [Hz]", range=(0.0, 1e5), **_RO),
+    ParamSpec("position_cutoff_hz", 50.0, "lowpass filter: cut-off on q, 0 = off (raw counts chatter) [Hz]",
+              range=(0.0, 1e5), **_RO),
     ParamSpec("velocity_cutoff_hz", 50.0, "lowpass filter: cut-off on the velocity estimate, 0 = off [Hz]",
               range=(0.0, 1e5), **_RO),
     ParamSpec("status_rate_hz", 10.0, "rate of /dar/bridge_status [Hz]", range=(0.1, 1000.0), **_RO),
@@ -173,7 +176,13 @@ class MyrioBridgeNode(Node):
                                  raw=True)
         self._link = SerialLink(p["port"], session, baudrate=p["baud"], exclusive=p["exclusive"],
                                 backoff=Backoff(p["reconnect_initial_s"], p["reconnect_max_s"]))
-        self._link.set_enabled(p["enabled"])
+        # held until the joint states have their readers: a loop that starts
+        # first runs without its recording (seen: the recorder matched 1.1 s
+        # late and a 0.5 s session recorded no closed-loop sample)
+        self._want_enabled, self._held = p["enabled"], p["min_subscribers"] > 0
+        self._link.set_enabled(self._want_enabled and not self._held)
+        if self._held:
+            self._hold_timer = self.create_timer(0.05, self._release)
         self._link.set_estop(p["estop"])
         self._throttle: dict[str, list[float]] = {}
         self._next_log = 0.0
@@ -191,8 +200,18 @@ class MyrioBridgeNode(Node):
         if "estop" in changed:
             self._link.set_estop(changed["estop"])
         if "enabled" in changed:
-            self._link.set_enabled(changed["enabled"])
+            self._want_enabled = changed["enabled"]
+            self._link.set_enabled(self._want_enabled and not self._held)
         self.get_logger().info(f"set {changed}")
+
+    def _release(self) -> None:
+        n = self._pub_js.get_subscription_count()
+        if n >= self.params["min_subscribers"]:
+            self._held = False
+            self._hold_timer.cancel()
+            state = "enabled" if self._want_enabled else "released"
+            self.get_logger().info(f"joint_states has {n} reader(s): outputs {state}")
+            self._link.set_enabled(self._want_enabled)
 
     # ------------------------------------------------------- traffic
     def _on_sample(self, s: Any) -> None:   # link thread

@@ -42,7 +42,7 @@ from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NO
                                               LinkState, actuator_from_params)
 from dar_control.hardware.session import FEEDBACK_FILTERS, HostSession, SessionConfig
 from dar_control.hardware.transport import SerialLink
-from dar_control.nodes.common import (COMMAND_QOS, EXIT_ERROR, JOINT_NAMES, STATE_QOS, TOPICS, RejectCounter,
+from dar_control.nodes.common import (EXIT_ERROR, JOINT_NAMES, LATEST_QOS, STATE_QOS, TOPICS, RejectCounter,
                                       float_array_msg, request_stop, run_node)
 from dar_control.nodes.params import ParamSpec, declare_parameters
 
@@ -172,7 +172,8 @@ class MyrioBridgeNode(Node):
         self._pub_status = self.create_publisher(Float64MultiArray, BRIDGE_STATUS, STATE_QOS)
         self._rejects = RejectCounter(log, what="effort_applied")
         self._read_effort = RawArrayReader(4, "effort_applied").read     # serialized, fixed offsets
-        self.create_subscription(Float64MultiArray, TOPICS["effort_applied"], self._on_effort, COMMAND_QOS,
+        # the newest effort only: a queued one is late (nodes/common.py, QoS)
+        self.create_subscription(Float64MultiArray, TOPICS["effort_applied"], self._on_effort, LATEST_QOS,
                                  raw=True)
         self._link = SerialLink(p["port"], session, baudrate=p["baud"], exclusive=p["exclusive"],
                                 backoff=Backoff(p["reconnect_initial_s"], p["reconnect_max_s"]))

@@ -29,6 +29,15 @@ carries its stamp, so nothing old is mistaken for new. A volatile reader
 (the recorder, rclpy's TimeSource, a probe) still matches a transient-local
 writer and just gets no history.
 
+In realtime the loop's readers keep the newest sample only (:data:`LATEST_QOS`,
+``loop_qos(False, reader=True)``; writers stay keep-last 10): a sample that
+waits in a queue is a late one, and acting on it adds its age to the loop's
+delay. Measured through the emulated rig: the bridge took ~870 of the ~985
+efforts/s the fault injector sent, so its keep-last-10 queue stayed full and
+every torque it applied was ~10 ms old; the loop, stable up to ~8 ms of delay
+(``python -m dar_sim.rig --delay-ms 12`` diverges), diverged. With depth 1 a
+reader that falls behind skips to the newest sample instead.
+
 ``/clock`` is published RELIABLE, keep-last 1 (:data:`CLOCK_PUB_QOS`; the
 lockstep plant, which drives the planner with it, uses :data:`LOCKSTEP_QOS`:
 a keep-last-1 writer may replace a tick its reader has not taken). rclpy's
@@ -117,13 +126,19 @@ CLOCK_SUB_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT)
 LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
                           reliability=ReliabilityPolicy.RELIABLE,
                           durability=DurabilityPolicy.TRANSIENT_LOCAL)
+LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
+                        reliability=ReliabilityPolicy.RELIABLE,
+                        durability=DurabilityPolicy.VOLATILE)
 
 
-def loop_qos(lockstep: bool) -> QoSProfile:
+def loop_qos(lockstep: bool, *, reader: bool = False) -> QoSProfile:
     """QoS of a link of the control loop: :data:`LOCKSTEP_QOS` in lockstep (no
-    sample may be lost to late matching), else :data:`STATE_QOS` (a late
-    joiner must not act on an old command)."""
-    return LOCKSTEP_QOS if lockstep else STATE_QOS
+    sample may be lost to late matching), else :data:`STATE_QOS` for writers
+    (a late joiner must not act on an old command) and :data:`LATEST_QOS` for
+    readers (act on the newest sample, never on a queued one)."""
+    if lockstep:
+        return LOCKSTEP_QOS
+    return LATEST_QOS if reader else STATE_QOS
 
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG = 0, 1, 2
 _INT32_MAX = 2**31 - 1

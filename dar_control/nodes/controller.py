@@ -72,8 +72,9 @@ class ControllerNode(Node):
         # serialized messages, read by fixed offsets (shared.RawJointStateReader)
         self.read_state = RawJointStateReader().read
         self.read_ref = RawJointStateReader(required=("position", "velocity", "effort")).read
-        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, loop, raw=True)
-        self.create_subscription(JointState, L.REFERENCE, self.on_reference, loop, raw=True)
+        inbox = loop_qos(self.lockstep, reader=True)
+        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, inbox, raw=True)
+        self.create_subscription(JointState, L.REFERENCE, self.on_reference, inbox, raw=True)
         if not self.lockstep:   # realtime watchdog: a silent input stream gives zero torque
             self.create_timer(self.p["stale_timeout_s"] / 2, self.watchdog)
         self.get_logger().info(f"{cfg.name}, alpha = {cfg.alpha}, adaptation = {cfg.adaptation}, "

@@ -60,8 +60,9 @@ class FaultInjectorNode(Node):
         # serialized messages, read by fixed offsets (shared.RawJointStateReader)
         self.read_state = RawJointStateReader().read
         self.read_command = RawArrayReader(N_JOINTS, "effort_command").read
-        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, loop, raw=True)
-        self.create_subscription(Float64MultiArray, L.EFFORT_COMMAND, self.on_command, loop, raw=True)
+        inbox = loop_qos(self.lockstep, reader=True)
+        self.create_subscription(JointState, L.JOINT_STATES, self.on_state, inbox, raw=True)
+        self.create_subscription(Float64MultiArray, L.EFFORT_COMMAND, self.on_command, inbox, raw=True)
         self.get_logger().info(f"{len(self.injector.faults)} fault(s), enabled = {self.injector.enabled}")
 
     def _load(self, spec: str, kappa: float) -> FaultInjector:

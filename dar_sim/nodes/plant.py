@@ -60,7 +60,8 @@ class PlantNode(Node):
         self.state_pub = self.create_publisher(JointState, L.JOINT_STATES, loop)
         self.clock_pub = self.create_publisher(Clock, L.CLOCK, loop) if self.lockstep else None
         self.read_effort = RawArrayReader(N_JOINTS, "effort_applied").read   # serialized, fixed offsets
-        self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort, loop, raw=True)
+        self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort,
+                                 loop_qos(self.lockstep, reader=True), raw=True)
         self.started = False
         if self.lockstep:
             self.start_timer = self.create_timer(0.05, self.try_start)

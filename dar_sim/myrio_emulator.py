@@ -463,7 +463,7 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
-        actuator = actuator_from_params(load_hardware_yaml(args.config))
+        actuator = actuator_from_params(load_hardware_yaml(args.config)).warm_up()
         plant = build_plant(args.params, args.attach_time, args.no_object)
         plant.warm_up()                            # load the kernels before serving
         settings = FaultSettings()

@@ -39,6 +39,7 @@ from dataclasses import dataclass, field, fields
 from enum import IntEnum
 from typing import Any, Mapping
 
+import numba
 import numpy as np
 
 from .. import validate as v
@@ -61,6 +62,60 @@ def _vec(name: str, value: Any, *, lo: float | None = None, hi: float | None = N
 
 def _freeze(obj: object, name: str, value: Any) -> None:
     object.__setattr__(obj, name, value)
+
+
+# ------------------------------------------------- torque map kernels
+# The 1 kHz path of the bridge (a command per effort) and of the emulator (a
+# torque per tick): numba kernels over the map's arrays, ~2 us against 74 us
+# for the same numpy expressions on 4 elements (timeit here). One
+# implementation: TorquePwmMap.duty/torque and Actuator call these.
+@numba.njit(cache=True)
+def _sat1(x: float) -> float:
+    return min(max(x, -1.0), 1.0)
+
+
+@numba.njit(cache=True)
+def _duty_kernel(tau, w, K, d0, blend, f, wf, kb, sign, limit):
+    n = tau.shape[0]
+    duty = np.empty(n, np.int64)
+    sat = np.empty(n, np.bool_)
+    for i in range(n):
+        tau_m = tau[i] + f[i] * _sat1(w[i] / wf)
+        x = tau_m / K[i] + kb[i] * w[i]
+        d = x + d0[i] * _sat1(x / blend)
+        sat[i] = abs(d) > limit[i]
+        d = min(max(d, -limit[i]), limit[i])
+        duty[i] = np.int64(np.rint((DUTY_SCALE * sign[i]) * d))
+    return duty, sat
+
+
+@numba.njit(cache=True)
+def _torque_kernel(duty, w, K, d0, blend, f, wf, kb, sign):
+    n = duty.shape[0]
+    out = np.empty(n)
+    for i in range(n):
+        d = sign[i] * duty[i] * (1.0 / DUTY_SCALE)
+        if abs(d) <= blend + d0[i]:
+            x = d / (1.0 + d0[i] / blend)
+        else:
+            x = d - math.copysign(d0[i], d)
+        out[i] = K[i] * (x - kb[i] * w[i]) - f[i] * _sat1(w[i] / wf)
+    return out
+
+
+@numba.njit(cache=True)
+def _command_kernel(tau_q, qdot, torque_limit, T, T_inv, K, d0, blend, f, wf, kb, sign, limit):
+    """Joint torques -> (duties, convention-A torque they produce, any limit hit)."""
+    lim = np.minimum(np.maximum(tau_q, -torque_limit), torque_limit)
+    rate = T_inv @ qdot
+    duty, sat = _duty_kernel(T.T @ lim, rate, K, d0, blend, f, wf, kb, sign, limit)
+    applied = T_inv.T @ _torque_kernel(duty.astype(np.float64), rate, K, d0, blend, f, wf, kb, sign)
+    return duty, applied, sat.any() or (lim != tau_q).any()
+
+
+@numba.njit(cache=True)
+def _applied_kernel(duty, qdot, T_inv, K, d0, blend, f, wf, kb, sign):
+    return T_inv.T @ _torque_kernel(duty, T_inv @ qdot, K, d0, blend, f, wf, kb, sign)
 
 
 # ------------------------------------------------------------ calibration
@@ -159,21 +214,18 @@ class TorquePwmMap:
         return self._duty(tau, w)
 
     def _duty(self, tau: np.ndarray, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tau_m = tau + self.friction_offset * np.clip(w / self.friction_velocity_band, -1.0, 1.0)
-        x = tau_m / self.torque_per_duty + self.back_emf * w
-        d = x + self.deadband * np.clip(x / self.deadband_blend, -1.0, 1.0)
-        sat = np.abs(d) > self.duty_limit
-        d = np.minimum(np.maximum(d, -self.duty_limit), self.duty_limit)
-        return np.rint((DUTY_SCALE * self.pwm_sign) * d).astype(np.int64), sat
+        return _duty_kernel(tau, w, *self.kernel_args, self.duty_limit)
 
     def torque(self, duty: Any, rate_ch: Any = None) -> np.ndarray:
         """Inverse of :meth:`duty` (without the clipping): duties [1/100 %] -> τ_φ [N m]."""
-        d = self.pwm_sign * np.asarray(duty, dtype=np.float64) * (1.0 / DUTY_SCALE)
         w = np.zeros(N) if rate_ch is None else np.asarray(rate_ch, dtype=np.float64)
-        inner = np.abs(d) <= self.deadband_blend + self.deadband
-        x = np.where(inner, d / (1.0 + self.deadband / self.deadband_blend), d - np.copysign(self.deadband, d))
-        tau_m = self.torque_per_duty * (x - self.back_emf * w)
-        return tau_m - self.friction_offset * np.clip(w / self.friction_velocity_band, -1.0, 1.0)
+        return _torque_kernel(np.asarray(duty, dtype=np.float64), w, *self.kernel_args)
+
+    @property
+    def kernel_args(self) -> tuple:
+        """(K, d_0, w, f, ω_f, k_b, pwm_sign): the map as the kernels take it."""
+        return (self.torque_per_duty, self.deadband, float(self.deadband_blend), self.friction_offset,
+                float(self.friction_velocity_band), self.back_emf, self.pwm_sign)
 
 
 def _checked(name: str, value: Any) -> np.ndarray:
@@ -205,18 +257,23 @@ class Actuator:
     def command(self, tau_q: Any, qdot: Any = None) -> Actuation:
         """Torque command (4,) [N m] and joint rates -> duties. DomainError on NaN/shape."""
         tau = _checked("tau_q", tau_q)
-        lim = np.minimum(np.maximum(tau, -self.torque_limit), self.torque_limit)
+        rate = np.zeros(N) if qdot is None else _checked("qdot", qdot)
         cal, tmap = self.calibration, self.torque_map
-        rate = np.zeros(N) if qdot is None else cal.T_inv @ _checked("qdot", qdot)
-        duty, sat = tmap._duty(cal.T.T @ lim, rate)
-        applied = cal.T_inv.T @ tmap.torque(duty, rate)
-        return Actuation(tuple(duty.tolist()), applied,  # type: ignore[arg-type]
-                         bool(sat.any() or (lim != tau).any()))
+        duty, applied, sat = _command_kernel(tau, rate, self.torque_limit, cal.T, cal.T_inv, *tmap.kernel_args,
+                                             tmap.duty_limit)
+        return Actuation(tuple(duty.tolist()), applied, bool(sat))  # type: ignore[arg-type]
+
+    def warm_up(self) -> "Actuator":
+        """Load the kernels now (numba compiles or reads its cache on first
+        call), not at the first 1 kHz command."""
+        self.applied(self.command(np.zeros(N), np.zeros(N)).duties, np.zeros(N))
+        return self
 
     def applied(self, duties: Any, qdot: Any = None) -> np.ndarray:
         """Duties -> the convention-A torque they produce (the emulator's motors)."""
-        rate = None if qdot is None else self.calibration.channel_rate(qdot)
-        return self.calibration.joint_torque(self.torque_map.torque(duties, rate))
+        rate = np.zeros(N) if qdot is None else np.asarray(qdot, dtype=np.float64)
+        return _applied_kernel(np.asarray(duties, dtype=np.float64), rate, self.calibration.T_inv,
+                               *self.torque_map.kernel_args)
 
 
 # ----------------------------------------------------- hardware.yaml loading

@@ -161,7 +161,7 @@ class MyrioBridgeNode(Node):
                 tracking_time_constant_ms=p["tracking_time_constant_ms"],
                 position_cutoff_hz=p["position_cutoff_hz"], velocity_cutoff_hz=p["velocity_cutoff_hz"],
                 rearm_after_watchdog=p["rearm_after_watchdog"]),
-                _actuator(p), on_sample=self._on_sample, on_event=self._on_event,
+                _actuator(p).warm_up(), on_sample=self._on_sample, on_event=self._on_event,
                 accel_model=_nominal_dynamics(p["params_file"]) if p["feedback_filter"] == "observer" else None)
         except ValueError as err:
             raise ConfigError(f"node '{NODE_NAME}': {err}") from None

@@ -14,6 +14,8 @@ No ROS here (STYLE §1, §8): the node and ``bench.py`` use the same class.
 """
 from __future__ import annotations
 
+import os
+import select
 import threading
 import time
 import traceback
@@ -62,6 +64,7 @@ class SerialLink:
         self._clock = clock
         self.lock = threading.RLock()
         self._port: Any = None
+        self._fd: int | None = None        # the port's descriptor when it has one (posix devices, ptys)
         self._write_error: BaseException | None = None
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -120,12 +123,50 @@ class SerialLink:
         if not out or self._port is None or self._write_error is not None:
             return
         try:
-            self._port.write(b"".join(out))
+            self._write(b"".join(out))
         except serial.SerialTimeoutException:
             self.write_errors += 1     # the peer is not reading; frames lost, link stays
         except _SERIAL_ERRORS as err:
             self.write_errors += 1
             self._write_error = err
+
+    # The 1 kHz path goes to the descriptor when the port has one (pyserial's
+    # posix ports are non-blocking): one select and one read per wake, where
+    # read(in_waiting) + in_waiting + read cost two ioctls and pyserial's
+    # timeout loop (py-spy: 14 % of the bridge's samples). Other ports (loop://,
+    # test doubles) keep pyserial's calls; the errors are pyserial's.
+    def _read_available(self) -> bytes:
+        """What the port holds, waiting up to the read timeout for the first byte."""
+        fd = self._fd
+        if fd is None:
+            data = self._port.read(self._port.in_waiting or 1)
+            if data and self._port.in_waiting:    # woke on a frame's first byte: take the rest
+                data += self._port.read(self._port.in_waiting)
+            return data
+        if not select.select([fd], [], [], self.read_timeout_s)[0]:
+            return b""
+        try:
+            data = os.read(fd, 65536)
+        except (BlockingIOError, InterruptedError):
+            return b""
+        except OSError as err:
+            raise serial.SerialException(f"read failed: {err}") from None
+        if not data:
+            raise serial.SerialException("device reports readiness to read but returned no data "
+                                         "(device disconnected or multiple access on port?)")
+        return data
+
+    def _write(self, data: bytes) -> None:
+        n = 0
+        if self._fd is not None:
+            try:
+                n = os.write(self._fd, data)
+            except (BlockingIOError, InterruptedError):
+                n = 0
+            except OSError as err:
+                raise serial.SerialException(f"write failed: {err}") from None
+        if n < len(data):                     # the rest (or a port without a descriptor): pyserial's timed write
+            self._port.write(data[n:])
 
     def _open(self) -> bool:
         try:
@@ -139,8 +180,10 @@ class SerialLink:
                 self.session.on_event("warn", msg)
             self.last_error = msg
             return False
+        fd = getattr(port, "fd", None) if isinstance(port, serial.Serial) else None
         with self.lock:
             self._port, self._write_error, self.last_error = port, None, ""
+            self._fd = fd if isinstance(fd, int) and fd >= 0 else None
             self.session.on_event("info", f"opened {self.url}")
             self.session.opened(self._clock())
             self._flush()
@@ -148,7 +191,7 @@ class SerialLink:
 
     def _drop(self, why: str) -> None:
         with self.lock:
-            port, self._port = self._port, None
+            port, self._port, self._fd = self._port, None, None
             self.session.on_event("warn", f"closing {self.url}: {why}")
             self.session.closed(self._clock())
         try:
@@ -157,7 +200,7 @@ class SerialLink:
             pass
 
     def _shutdown_port(self) -> None:
-        port, self._port = self._port, None
+        port, self._port, self._fd = self._port, None, None
         try:
             port.write(b"".join(self.session.shutdown_frames()))
             port.flush()
@@ -181,9 +224,7 @@ class SerialLink:
                         delay = self.backoff.next_delay()
                         continue
                 try:
-                    data = self._port.read(self._port.in_waiting or 1)
-                    if data and self._port.in_waiting:    # woke on a frame's first byte: take the rest
-                        data += self._port.read(self._port.in_waiting)
+                    data = self._read_available()
                 except _SERIAL_ERRORS as err:
                     self._drop(f"read failed ({err})")
                     delay = self.backoff.next_delay()

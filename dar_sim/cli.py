@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from pathlib import Path
 
@@ -88,6 +89,7 @@ def main(argv: list[str] | None = None) -> int:
 
             out = run_session(opts, a.mode, a.record, plant=a.plant, progress=not a.no_progress)
             run, wall = load_run(out["bag"]), out["wall_time_s"]
+            timing = _session_timing(out)
             steps = run.n_samples
             a.record = str(out["bag"])
             a.mode = out["mode"]              # --plant myrio-emulator runs in realtime
@@ -101,10 +103,14 @@ def main(argv: list[str] | None = None) -> int:
     metrics.update(mode=a.mode, sim_time_s=scn.duration, wall_time_s=wall, steps=steps,
                    real_time_factor=scn.duration / wall if wall > 0 else None,
                    bag=a.record, config=scn.describe())
+    if a.mode != "offline":
+        metrics.update(timing)
     cc = scn.controller_config
     print(format_text(metrics, title=f"{cc.name}, alpha = {cc.alpha}, faults = {a.faults}, mode = {a.mode}"))
     print(f"\n{steps} steps, {scn.duration:.2f} s simulated in {wall:.2f} s wall"
           + (f" (real-time factor {metrics['real_time_factor']:.1f})" if metrics["real_time_factor"] else ""))
+    if a.mode == "realtime":
+        _print_timing(metrics)
     if a.record:
         print(f"recording: {a.record}")
     if a.metrics_json:
@@ -112,6 +118,34 @@ def main(argv: list[str] | None = None) -> int:
         Path(a.metrics_json).write_text(json.dumps(metrics, indent=2, allow_nan=False))
         print(f"metrics written to {a.metrics_json}")
     return 0
+
+
+def _session_timing(out: dict) -> dict:
+    """What the metrics of a realtime session need beside them: the
+    hypervisor's share of the CPU and, through the bridge, the link figures."""
+    timing = {"hypervisor_steal": out.get("steal")}
+    if out.get("plant") == "myrio-emulator":
+        from dar_control.analysis.link import health_dict, link_health
+
+        timing["link"] = health_dict(link_health(out["bag"]))
+    return timing
+
+
+def _print_timing(metrics: dict) -> None:
+    """A realtime loop's metrics judge the controller only if the loop ran at
+    its rate: say when it did not (docs/hardware_bringup.md, section 4a)."""
+    from dar_control.analysis.link import FED_SHARE
+
+    steal, link = metrics.get("hypervisor_steal"), metrics.get("link")
+    if steal is not None:
+        print(f"hypervisor steal during the run: {steal:.0%}")
+    if link is not None:
+        print(f"link: {link['state_rate_hz']:.0f} states/s, {link['command_rate_hz']:.0f} commands/s, round trip "
+              f"p50 {link['rtt_us_p50'] or math.nan:.0f} us / p99 {link['rtt_us_p99'] or math.nan:.0f} us")
+        if not link["fed"]:
+            print(f"dar-sim: warning: the bridge sent {link['command_rate_hz']:.0f} commands/s for "
+                  f"{link['state_rate_hz']:.0f} states/s (below {FED_SHARE:.0%}): the loop could not answer every "
+                  "state (CPU starved), so these metrics judge this machine, not the controller", file=sys.stderr)
 
 
 def _sweep(a: argparse.Namespace, opts: RunOptions) -> int:

@@ -184,9 +184,11 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
         if plant == "myrio-emulator" else None
     if status is not None:
         status.unlink(missing_ok=True)   # a previous run's "done" would end this one at once
+    cpu0 = None
     try:
         _start_recorded_first(procs, env)
         t_plant = time.monotonic()                   # the budget is the plant side's: start-up and run
+        cpu0 = cpu_times()
         while plant_proc.poll() is None and not _emulated_done(status, scn.duration):
             _raise_if_dead(procs, but=plant_proc)
             if time.monotonic() - t_plant > budget:
@@ -199,6 +201,7 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     except KeyboardInterrupt:
         interrupted = True
     finally:
+        steal = steal_fraction(cpu0, cpu_times())
         if bar is not None:
             bar.close()
         codes = {}
@@ -212,7 +215,29 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     if bad:
         raise SessionError(f"node(s) exited with errors: {bad} (logs in {logs})")
     return {"bag": record_dir, "wall_time_s": time.monotonic() - t0, "codes": codes, "config": config, "mode": mode,
-            "logs": logs, "steps": scn.steps, "sim_time_s": scn.duration}
+            "logs": logs, "steps": scn.steps, "sim_time_s": scn.duration, "steal": steal, "plant": plant}
+
+
+def cpu_times() -> list[int] | None:
+    """The aggregate ``cpu`` line of /proc/stat (user nice system idle iowait
+    irq softirq steal ...), None where there is none (not Linux)."""
+    try:
+        with open("/proc/stat") as f:
+            return [int(x) for x in f.readline().split()[1:]]
+    except (OSError, ValueError):
+        return None
+
+
+def steal_fraction(before: Sequence[int] | None, after: Sequence[int] | None) -> float | None:
+    """Share of CPU time the hypervisor took between two :func:`cpu_times`.
+    A realtime run is judged only when this is small: at 24-33 % steal
+    (measured here while the host was busy) the 1 kHz graph of 6-7 processes
+    on 2 cores fell behind by 8-600 ms, code unchanged."""
+    if before is None or after is None:
+        return None
+    d = [b - a for a, b in zip(before, after)]
+    total = sum(d[:8])
+    return d[7] / total if total > 0 and len(d) > 7 else 0.0
 
 
 #: the processes behind /dar/effort_applied, started last

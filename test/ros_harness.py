@@ -362,22 +362,6 @@ class RosEnv:
         self._lease.release()
 
 
-def cpu_times() -> list[int]:
-    """The aggregate ``cpu`` line of /proc/stat (user nice system idle iowait irq softirq steal ...)."""
-    with open("/proc/stat") as f:
-        return [int(x) for x in f.readline().split()[1:]]
-
-
-def steal_fraction(before: Sequence[int], after: Sequence[int]) -> float:
-    """Share of CPU time the hypervisor took between two :func:`cpu_times`.
-    A realtime test judges the loop only when this is small: at 24-33 %
-    steal (measured here while the host was busy) the 1 kHz graph of 6-7
-    processes on 2 cores fell behind by 8-600 ms, code unchanged."""
-    d = [b - a for a, b in zip(before, after)]
-    total = sum(d[:8])
-    return d[7] / total if total > 0 else 0.0
-
-
 def plant_freeze_s(bag: Any) -> float:
     """Longest gap between the plant's joint-state stamps in a recorded run [s].
     A realtime loop frozen that long (the VM, or a process stalled: seen here

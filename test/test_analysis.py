@@ -238,3 +238,39 @@ def test_run_sweep_records_bags_and_reports(tmp_path):
 def test_extra_rows_read_run_metrics_phase_keys(runs):
     """The supplementary table reads run_metrics' phase entries; a rename there must fail here."""
     assert {k for k, _, _ in EXTRA_ROWS} <= set(run_metrics(runs[0.9])["phases"]["phase1"])
+
+
+def _bridge_bag(path, rows):
+    """A bag with /dar/bridge_status rows (dicts of BRIDGE_STATUS_FIELDS) as the bridge publishes them."""
+    from dar_control.hardware.bridge_core import BRIDGE_STATUS_FIELDS
+    from dar_control.recording import layout, msgdefs
+    from dar_control.recording.bag import BagWriter
+
+    with BagWriter(path, config={}) as bag:
+        bag.add_topic(layout.BRIDGE_STATUS, layout.TOPIC_TYPES[layout.BRIDGE_STATUS])
+        for i, r in enumerate(rows):
+            vec = [r.get(f, 0.0) for f in BRIDGE_STATUS_FIELDS]
+            msg = msgdefs.float64_multiarray(vec, [("field", BRIDGE_STATUS_FIELDS)])
+            bag.write_message(layout.BRIDGE_STATUS, msg, (i + 1) * 100_000_000)
+    return path
+
+
+def test_link_health_reads_the_bridge_status_of_active_windows(tmp_path, bags):
+    import math
+
+    from dar_control.analysis.link import health_dict, link_health
+    from dar_control.errors import DomainError
+
+    rows = [dict(stamp=0.1 * k, state=2 if 2 <= k < 12 else 1, state_rate_hz=1000.0,
+                 command_rate_hz=(300.0 if k < 7 else 990.0) if 2 <= k < 12 else 50.0,
+                 rtt_us_p50=800.0 + k, rtt_us_p99=math.nan if k == 3 else 2000.0) for k in range(14)]
+    h = link_health(_bridge_bag(tmp_path / "a", rows))
+    # the ACTIVE windows only: k = 2..11, commands 300 x5 and 990 x5
+    assert h.command_rate_hz == pytest.approx(645.0) and h.state_rate_hz == 1000.0
+    assert h.rtt_us_p50 == pytest.approx(806.5) and h.rtt_us_p99 == 2000.0     # NaN windows skipped
+    assert h.active_s == pytest.approx(1.0) and not h.fed
+    fed = link_health(_bridge_bag(tmp_path / "b", [dict(r, command_rate_hz=950.0) for r in rows]))
+    assert fed.fed and health_dict(fed)["fed"] is True
+    assert link_health(_bridge_bag(tmp_path / "c", [dict(r, state=1) for r in rows])) is None
+    with pytest.raises(DomainError, match="bridge_status"):
+        link_health(bags[0])                     # a simulated plant's recording has no link

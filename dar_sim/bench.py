@@ -21,10 +21,18 @@ lockstep_steps_per_s, bare_ring_steps_per_s, lockstep_cpu_us_per_step
     measured in the same run (dar_sim.ros_bench); the graph's CPU per step
     (the four processes, /proc): this VM's speed drifts by up to 2x within
     an hour with no steal shown, and CPU per step drifts less.
+lockstep_to_ring_ratio
+    lockstep_steps_per_s / bare_ring_steps_per_s per interleaved pair,
+    median over ``--pairs`` pairs (issue 3 asks >= 0.8).
 realtime_on_time_fraction_500hz / _1khz, bare_loop_on_time_fraction_500hz / _1khz
     fraction of /dar/joint_states intervals within ±20 % of the period with
     the graph in realtime mode, beside a bare two-process timer loop: this VM
     stalls 100-300 ms a few times a minute, so only the ratio means something.
+realtime_on_time_gap_pp_500hz / _1khz
+    bare loop minus graph on-time fraction per interleaved pair [percentage
+    points], median over the pairs (issue 3 asks <= 1).
+    Every ROS figure is a median over ``--pairs`` interleaved (baseline,
+    graph) pairs: the VM's speed drifts within minutes.
 recorder_msgs_per_s, bridge_frames_per_s, bridge_round_trip_us_p99
     the recorder node and the myRIO bridge (when those modules are present).
 """
@@ -220,15 +228,41 @@ def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2)
     return float(np.mean(np.abs(dt - period) <= tolerance * period))
 
 
-def bench_ros() -> dict:
+def bench_ros(pairs: int = 3) -> dict:
+    """The graph figures beside their bare baselines, in ``pairs`` interleaved
+    (baseline, graph) pairs: this VM's speed drifts by up to 2x within
+    minutes (the bare ring gave 568-3760 laps/s on one day, code unchanged),
+    so one baseline and one graph run minutes apart compare two machines.
+    Figures are medians over the pairs; the ratios are medians of the
+    per-pair ratios."""
     from . import ros_bench
 
-    out = {"bare_ring_steps_per_s": ros_bench.bare_ring_steps_per_s(steps=3000)["steps_per_s"]}
-    out.update(bench_lockstep())
+    ring, lock, cpu = [], [], []
+    for _ in range(pairs):
+        ring.append(ros_bench.bare_ring_steps_per_s(steps=3000)["steps_per_s"])
+        res = bench_lockstep()
+        lock.append(res["lockstep_steps_per_s"])
+        cpu.append(res.get("lockstep_cpu_us_per_step"))
+    out = {"bare_ring_steps_per_s": _median(ring), "lockstep_steps_per_s": _median(lock),
+           "lockstep_cpu_us_per_step": _median(cpu),
+           "lockstep_to_ring_ratio": _median([b / a if a and b else None for a, b in zip(ring, lock)])}
     for hz, tag in ((500.0, "500hz"), (1000.0, "1khz")):
-        out[f"bare_loop_on_time_fraction_{tag}"] = ros_bench.bare_loop_on_time_fraction(hz)["on_time_fraction"]
-        out[f"realtime_on_time_fraction_{tag}"] = bench_realtime(hz)
+        bare, graph = [], []
+        for _ in range(pairs):
+            bare.append(ros_bench.bare_loop_on_time_fraction(hz)["on_time_fraction"])
+            graph.append(bench_realtime(hz))
+        out[f"bare_loop_on_time_fraction_{tag}"] = _median(bare)
+        out[f"realtime_on_time_fraction_{tag}"] = _median(graph)
+        out[f"realtime_on_time_gap_pp_{tag}"] = _median([100.0 * (a - b) if a is not None and b is not None else None
+                                                        for a, b in zip(bare, graph)])
+    out["ros_pairs"] = pairs
     return out
+
+
+def _median(values: list) -> float | None:
+    """Median of the measured values (None: a run that gave no figure)."""
+    got = [v for v in values if v is not None]
+    return float(np.median(got)) if got else None
 
 
 def bench_optional() -> dict:
@@ -254,12 +288,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ticks", type=int, default=1_000_000, help="controller ticks (default: %(default)s)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the figures as JSON")
     p.add_argument("--no-ros", action="store_true", help="core figures only (no node processes)")
+    p.add_argument("--pairs", type=int, default=3, help="interleaved (baseline, graph) pairs of the ROS "
+                   "figures (default: %(default)s)")
     a = p.parse_args(argv)
     figures: dict = {}
     parts = [("offline", bench_offline), ("full-memory GL", bench_full_memory_gl),
              ("controller", lambda: bench_controller(a.ticks))]
     if not a.no_ros:
-        parts += [("ROS graph", bench_ros), ("recorder and bridge", bench_optional)]
+        parts += [("ROS graph", lambda: bench_ros(max(1, a.pairs))), ("recorder and bridge", bench_optional)]
     for name, fn in parts:
         print(f"measuring {name} ...", file=sys.stderr)
         figures.update(fn())

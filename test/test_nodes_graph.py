@@ -120,6 +120,44 @@ def test_controller_survives_malformed_input_and_goes_safe_when_stale(ros_env):
     assert node.stop() == 0
 
 
+def test_realtime_controller_answers_the_newest_state_after_a_stall(ros_env):
+    """A realtime reader keeps the newest sample only (common.LATEST_QOS): a
+    controller that stalled answers the last state, not a backlog of old ones
+    (a keep-last-10 queue made the emulated rig's torques ~10 ms old)."""
+    import signal
+
+    probe = ros_env.probe()
+    probe.subscribe(L.CONTROLLER_STATE, Float64MultiArray, DEEP_QOS)
+    node = start(ros_env, "controller", mode="realtime", stale_timeout_s=30.0)
+    probe.wait_for_subscribers(L.JOINT_STATES, timeout=60.0)
+    probe.wait_for_subscribers(L.REFERENCE, timeout=60.0)
+    stamp = [1_000_000]
+
+    def answered_stamps():
+        return {round(m.data[0] * 1e9 / 1e6) for m in probe.messages(L.CONTROLLER_STATE)}   # field stamp [ms]
+
+    def ticking():
+        if probe.messages(L.CONTROLLER_STATE):
+            return True
+        probe.publish(L.REFERENCE, joint_state_msg(NAMES, stamp[0], Q0, Z, Z), STATE_QOS)
+        probe.publish(L.JOINT_STATES, _state(stamp[0]), STATE_QOS)
+        stamp[0] += 1_000_000
+        return False
+
+    wait_until(ticking, 30.0, "the controller's first tick", interval=0.05)
+    first = 1000                                     # [ms]: well after the start-up pairs
+    node.send_signal(signal.SIGSTOP)
+    try:
+        probe.publish(L.REFERENCE, joint_state_msg(NAMES, first * 1_000_000, Q0, Z, Z), STATE_QOS)
+        for k in range(20):
+            probe.publish(L.JOINT_STATES, _state((first + k) * 1_000_000), STATE_QOS)
+    finally:
+        node.send_signal(signal.SIGCONT)
+    wait_until(lambda: first + 19 in answered_stamps(), 30.0, "an answer to the newest state")
+    backlog = sorted(s for s in answered_stamps() if first <= s < first + 19)
+    assert len(backlog) <= 4, f"answered {len(backlog)} of the 19 older states: {backlog}"
+
+
 def test_fault_injector_survives_malformed_input(ros_env):
     probe = ros_env.probe()
     probe.subscribe(L.EFFORT_APPLIED, Float64MultiArray, STATE_QOS)

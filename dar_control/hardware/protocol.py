@@ -329,7 +329,14 @@ class State:
 
     @classmethod
     def from_wire(cls, v: tuple[int, ...]) -> "State":
-        return cls(v[0], v[1:5], v[5], v[6])  # type: ignore[arg-type]
+        # every field's range is its wire width ("<I4iHH"), so the checks of
+        # __post_init__ cannot fail here: skipped on the host's 1 kHz path
+        st = object.__new__(cls)
+        _set(st, "t_us", v[0])
+        _set(st, "encoders", v[1:5])
+        _set(st, "status", v[5])
+        _set(st, "last_cmd_seq", v[6])
+        return st
 
 
 @dataclass(frozen=True)

@@ -255,6 +255,16 @@ def _bridge_bag(path, rows):
     return path
 
 
+def _bad_status_bag(path):
+    from dar_control.recording import layout, msgdefs
+    from dar_control.recording.bag import BagWriter
+
+    with BagWriter(path, config={}) as bag:
+        bag.add_topic(layout.BRIDGE_STATUS, layout.TOPIC_TYPES[layout.BRIDGE_STATUS])
+        bag.write_message(layout.BRIDGE_STATUS, msgdefs.float64_multiarray([1.0, 2.0], ["x"]), 1)
+    return path
+
+
 def test_link_health_reads_the_bridge_status_of_active_windows(tmp_path, bags):
     import math
 
@@ -272,5 +282,26 @@ def test_link_health_reads_the_bridge_status_of_active_windows(tmp_path, bags):
     fed = link_health(_bridge_bag(tmp_path / "b", [dict(r, command_rate_hz=950.0) for r in rows]))
     assert fed.fed and health_dict(fed)["fed"] is True
     assert link_health(_bridge_bag(tmp_path / "c", [dict(r, state=1) for r in rows])) is None
-    with pytest.raises(DomainError, match="bridge_status"):
-        link_health(bags[0])                     # a simulated plant's recording has no link
+    assert link_health(bags[0]) is None          # a simulated plant's recording has no link
+    with pytest.raises(DomainError, match="bridge status layout"):
+        link_health(_bad_status_bag(tmp_path / "d"))
+
+
+def test_report_shows_the_link_of_runs_through_the_bridge(tmp_path, runs):
+    """A run recorded through the myRIO bridge gets its link figures in
+    metrics.json and report.md, and the link_status figure; others do not."""
+    from dar_control.analysis.report import LoadedRun, write_report
+
+    rows = [dict(stamp=0.1 * k, state=2 if k >= 2 else 1, state_rate_hz=1000.0, command_rate_hz=400.0,
+                 rtt_us_p50=1500.0, rtt_us_p99=6000.0) for k in range(20)]
+    bridge = _bridge_bag(tmp_path / "rig", rows)
+    rep = write_report([LoadedRun("rig", runs[0.95], source=str(bridge)), LoadedRun("sim", runs[0.9])],
+                       tmp_path / "out", figures=True)
+    doc = json.loads((tmp_path / "out" / "metrics.json").read_text())
+    by = {e["label"]: e for e in doc["runs"]}
+    assert by["rig"]["link"]["command_rate_hz"] == 400.0 and by["rig"]["link"]["fed"] is False
+    assert "link" not in by["sim"]
+    md = (tmp_path / "out" / "report.md").read_text()
+    assert "## myRIO link" in md and "| rig | 1000 | 400 | 1500 | 6000 | 1.8 | NO |" in md
+    img = mpimg.imread(rep.files["link_status"])
+    assert img.shape[0] > 300 and img.std() > 0.01        # drawn, not blank

@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import DomainError
 from ..recording import layout
-from ..recording.bag import read_topic_arrays
+from ..recording.bag import MissingTopicError, read_topic_arrays
 
 #: a loop answers at least this share of the states to count as fed
 FED_SHARE = 0.9
@@ -42,28 +42,52 @@ class LinkHealth(NamedTuple):
         return self.command_rate_hz >= FED_SHARE * self.state_rate_hz
 
 
-def link_health(path: str | os.PathLike[str]) -> LinkHealth | None:
-    """The link figures of the recording at ``path`` (a run through the
-    bridge), None if the link was never ACTIVE. DomainError if the recording
-    has no ``/dar/bridge_status`` or its layout is not the bridge's."""
-    st = read_topic_arrays(path, [layout.BRIDGE_STATUS])[layout.BRIDGE_STATUS]
-    fields = st.axes[0][1] if st.labels else None
-    if not fields or not {"stamp", "state", "state_rate_hz", "command_rate_hz"} <= set(fields):
-        raise DomainError(f"{path}: {layout.BRIDGE_STATUS} has no bridge status layout (labels {st.labels})")
-    col = {name: i for i, name in enumerate(fields)}
-    data = st["data"]
-    active = data[:, col["state"]] == _ACTIVE
-    if not active.any():
-        return None
-    rows = data[active]
-    span = np.diff(data[:, col["stamp"]], prepend=math.nan)[active]
+class LinkTimeline(NamedTuple):
+    """/dar/bridge_status as columns, one row per status window."""
 
-    def med(name: str) -> float:
-        v = rows[:, col[name]]
+    t_s: np.ndarray              # window end, relative to the first status [s]
+    active: np.ndarray           # the link was ACTIVE (driving) in the window
+    state_rate_hz: np.ndarray
+    command_rate_hz: np.ndarray
+    rtt_us_p50: np.ndarray
+    rtt_us_p99: np.ndarray
+
+
+def link_timeline(path: str | os.PathLike[str]) -> LinkTimeline | None:
+    """The bridge's status windows in the recording at ``path``; None without a
+    ``/dar/bridge_status`` topic (a simulated plant). DomainError if its layout
+    is not the bridge's."""
+    try:
+        st = read_topic_arrays(path, [layout.BRIDGE_STATUS])[layout.BRIDGE_STATUS]
+    except MissingTopicError:
+        return None
+    fields = st.axes[0][1] if st.labels else None
+    if not fields or not set(LinkTimeline._fields[2:]) | {"stamp", "state"} <= set(fields):
+        raise DomainError(f"{path}: {layout.BRIDGE_STATUS} has no bridge status layout (labels {st.labels})")
+    col = {name: st["data"][:, i] for i, name in enumerate(fields)}
+    stamp = col["stamp"]
+    return LinkTimeline(stamp - stamp[0] if len(stamp) else stamp, col["state"] == _ACTIVE,
+                        *(col[f] for f in LinkTimeline._fields[2:]))
+
+
+def link_health(path: str | os.PathLike[str]) -> LinkHealth | None:
+    """The link figures of the recording at ``path``; None without the
+    bridge's status (a simulated plant) or if the link was never ACTIVE."""
+    return health_of(link_timeline(path))
+
+
+def health_of(tl: LinkTimeline | None) -> LinkHealth | None:
+    """:func:`link_health` of a timeline already read."""
+    if tl is None or not tl.active.any():
+        return None
+    span = np.diff(tl.t_s, prepend=math.nan)[tl.active]
+
+    def med(values: np.ndarray) -> float:
+        v = values[tl.active]
         v = v[np.isfinite(v)]
         return float(np.median(v)) if len(v) else math.nan
-    return LinkHealth(float(np.nansum(span)), med("state_rate_hz"), med("command_rate_hz"),
-                      med("rtt_us_p50"), med("rtt_us_p99"))
+    return LinkHealth(float(np.nansum(span)), med(tl.state_rate_hz), med(tl.command_rate_hz),
+                      med(tl.rtt_us_p50), med(tl.rtt_us_p99))
 
 
 def health_dict(h: LinkHealth | None) -> dict[str, Any] | None:

@@ -16,6 +16,7 @@ function                    paper
 :func:`uncertainty`         Fig. 20: Û and, where U is known (simulation), U - Û
 :func:`object_path`         Figs. 18-19: object path from FK(q), obstacle, planned arc
 :func:`sliding_variables`   (not in the paper) the sliding variables s_i
+:func:`link_status`         (not in the paper) the myRIO link's rates and round trip
 ==========================  =========================================================
 
 Plain matplotlib with the Agg backend, no rclpy (STYLE §1). Figures are
@@ -446,6 +447,39 @@ def object_path(runs: Runs, geometry: tuple[RobotParams, PaperTrajectory] | None
     handles, labels = ax.get_legend_handles_labels()
     fig.tight_layout(rect=(0, 0.1, 1, 1))
     fig.legend(handles, labels, loc="lower center", ncol=4, fontsize=7, framealpha=0.85)
+    return fig
+
+
+def link_status(timelines: Sequence[tuple[str, Any]]) -> Figure:
+    """The myRIO link over a run (not in the paper): states and commands per
+    second, and the command round trip, per ``(label, analysis.link.LinkTimeline)``;
+    windows where the link was not ACTIVE (not driving) are shaded. A command
+    rate below the state rate while ACTIVE is a loop that could not answer
+    every state (docs/hardware_bringup.md §4a)."""
+    fig = Figure(figsize=(8, 5.6), dpi=DPI)
+    ax_r, ax_t = fig.subplots(2, 1, sharex=True)
+    for (label, tl), c in zip(timelines, _colours(len(timelines))):
+        ax_r.plot(tl.t_s, tl.state_rate_hz, color=c, linewidth=1.1, label=label)
+        ax_r.plot(tl.t_s, tl.command_rate_hz, color=c, linewidth=1.0, linestyle="--")
+        ax_t.plot(tl.t_s, tl.rtt_us_p50 * 1e-3, color=c, linewidth=1.1)
+        ax_t.plot(tl.t_s, tl.rtt_us_p99 * 1e-3, color=c, linewidth=0.9, linestyle=":")
+        if len(timelines) == 1 and (~tl.active).any():
+            ax_r.fill_between(tl.t_s, 0, 1, where=~tl.active, step="pre", color="#dddddd", alpha=0.7,
+                              transform=ax_r.get_xaxis_transform(), linewidth=0)
+    ax_r.set_ylabel("frames per second (1/s)")
+    ax_r.set_ylim(bottom=0)
+    ax_t.set_ylabel("command round trip (ms)")
+    ax_t.set_yscale("log")
+    ax_t.set_xlabel("time since the first status t (s)")
+    for style, text in ((dict(color="grey"), "states/s; round trip p50"),
+                        (dict(color="grey", linestyle="--"), "commands/s"),
+                        (dict(color="grey", linestyle=":"), "round trip p99")):
+        ax_r.plot([], [], **style, label=text)
+    handles, labels = ax_r.get_legend_handles_labels()
+    title = "myRIO link over the run" + (" (grey: not driving)" if len(timelines) == 1 else "")
+    fig.suptitle(title, fontsize=11)
+    fig.tight_layout(rect=(0, 0.12, 1, 1))
+    fig.legend(handles, labels, loc="lower center", ncol=2, fontsize=7, framealpha=0.85)
     return fig
 
 

@@ -8,12 +8,16 @@ and calls :func:`write_report`, which writes into ``out_dir``:
                     run: the :func:`~.metrics.run_metrics` dict (the contract
                     of ``dar-sim --metrics-json``, docs/metrics.md) plus
                     ``label``, ``source`` (the bag path or None), ``config``
-                    (the stored run configuration) and ``load_warnings``
+                    (the stored run configuration) and ``load_warnings``;
+                    for a run recorded through the myRIO bridge also
+                    ``link`` (:func:`~.link.link_health`: states/s,
+                    commands/s, round trip, ``fed``)
 ``metrics.md``      the Table-V comparison (:func:`~.table.format_comparison`,
                     whole-run rows, optionally the paper's Table V as a column
                     group) and a table of IAE / ITAE / max error per phase
 ``metrics.csv``     the same rows in long form (phase, metric, run, q1..q4)
-``*.png``           the figures of :mod:`.plots`
+``*.png``           the figures of :mod:`.plots` (``link_status.png`` when
+                    a run has the bridge's status)
 ``report.md``       the runs, warnings, tables and figures together
 ==================  ==========================================================
 
@@ -34,6 +38,7 @@ from typing import Any, Mapping, Sequence
 
 from dar_control.errors import BagError, DarError
 
+from .link import FED_SHARE, health_dict, health_of, link_timeline
 from .metrics import run_metrics
 from .run import RunData
 from .table import format_comparison
@@ -54,6 +59,7 @@ CAPTIONS = {
     "uncertainty": "Adaptive estimate Û and, for simulated runs, U - Û (paper Fig. 20)",
     "object_path": "Object path from forward kinematics of q, obstacle and planned arc (paper Figs. 18-19)",
     "sliding_variables": "Sliding variables s_i (not in the paper)",
+    "link_status": "myRIO link: states and commands per second, command round trip (not in the paper)",
 }
 
 
@@ -224,6 +230,10 @@ def write_report(runs: Sequence[LoadedRun], out_dir: str | os.PathLike[str], *, 
         raise DarError(f"labels must be unique, got {labels}")
     out.mkdir(parents=True, exist_ok=True)
     entries = [metrics_entry(r) for r in runs]
+    links = _links(runs)
+    for e in entries:
+        if e["label"] in links:
+            e["link"] = health_dict(health_of(links[e["label"]]))
     rep = Report(out, list(runs), entries)
     rep.warnings = [f"{r.label}: {w}" for r in runs for w in r.warnings] + \
                    [f"{e['label']}: metrics: {w}" for e in entries for w in e["warnings"]]
@@ -240,6 +250,10 @@ def write_report(runs: Sequence[LoadedRun], out_dir: str | os.PathLike[str], *, 
             warnings.simplefilter("always", plots.PlotWarning)
             rep.files.update(plots.save_all([(r.label, r.run) for r in runs], out))
         rep.warnings += [f"plots: {w.message}" for w in caught if issubclass(w.category, plots.PlotWarning)]
+        if links:
+            fig = plots.link_status(list(links.items()))
+            fig.savefig(out / "link_status.png", dpi=plots.DPI)
+            rep.files["link_status"] = out / "link_status.png"
     (out / "report.md").write_text(_report_md(rep, md, title, command))
     rep.files["report.md"] = out / "report.md"
     return rep
@@ -259,6 +273,20 @@ def _report_md(rep: Report, tables: str, title: str | None, command: str | None)
     if rep.warnings:
         lines += ["## Warnings", ""] + [f"- {w}" for w in rep.warnings] + [""]
     lines += [tables, ""]
+    linked = [e for e in rep.metrics if e.get("link")]
+    if linked:
+        lines += ["## myRIO link", "",
+                  "Medians over the windows where the bridge drove the motors (`/dar/bridge_status`). "
+                  f"A run whose commands fall below {FED_SHARE:.0%} of its states could not answer every "
+                  "state: its metrics judge the machine, not the controller (docs/hardware_bringup.md §4a).", "",
+                  "| run | states/s | commands/s | round trip p50 (µs) | p99 (µs) | active (s) | fed |",
+                  "|---|---:|---:|---:|---:|---:|---|"]
+        for e in linked:
+            k = e["link"]
+            lines.append(f"| {e['label']} | {k['state_rate_hz']:.0f} | {k['command_rate_hz']:.0f} | "
+                         f"{_num(k['rtt_us_p50'])} | {_num(k['rtt_us_p99'])} | {k['active_s']:.1f} | "
+                         f"{'yes' if k['fed'] else 'NO'} |")
+        lines.append("")
     lines += ["Table V (paper) numbers are the authors' AIFO-FTSMC (FO = 0.95) column where shown; "
               "definitions of every metric: docs/metrics.md.", ""]
     lines += ["## Figures", ""]
@@ -272,6 +300,20 @@ def _report_md(rep: Report, tables: str, title: str | None, command: str | None)
             cap = CAPTIONS.get(stem, stem)
         lines += [f"### {cap}", "", f"![{cap}]({path.name})", ""]
     return "\n".join(lines)
+
+
+def _links(runs: Sequence[LoadedRun]) -> dict[str, Any]:
+    """label -> the bridge's status timeline, for runs recorded through the myRIO bridge."""
+    out = {}
+    for r in runs:
+        tl = link_timeline(r.source) if r.source else None
+        if tl is not None and len(tl.t_s):
+            out[r.label] = tl
+    return out
+
+
+def _num(x: float | None) -> str:
+    return "-" if x is None else f"{x:.0f}"
 
 
 def analyze_bags(bags: Sequence[str | os.PathLike[str]], out_dir: str | os.PathLike[str], *,

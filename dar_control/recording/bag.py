@@ -76,6 +76,10 @@ _QOS_NAMES = {  # rmw enum values (metadata version <= 8) -> version-9 names
 }
 
 
+class MissingTopicError(DomainError):
+    """A topic asked of :func:`read_topic_arrays` is not in the recording."""
+
+
 class TruncatedBagWarning(UserWarning):
     """A bag whose MCAP file has no footer (writer killed or still writing)."""
 
@@ -1067,8 +1071,9 @@ ARRAY_TYPES = msgdefs.ARRAY_TYPES
 def read_topic_arrays(path: str | os.PathLike[str], topics: Iterable[str] | None = None) -> dict[str, TopicArrays]:
     """Topics of type JointState, Float64MultiArray and Clock as numpy arrays (vectorized CDR decoding).
 
-    ``topics=None`` takes every topic of those types.  Raises DomainError for a
-    requested topic that is missing or of another type, or whose layout
+    ``topics=None`` takes every topic of those types.  Raises MissingTopicError
+    (a DomainError) for a requested topic that is missing, DomainError for one
+    of another type, or whose layout
     (joint names, array lengths, dim labels) changes mid-recording.
     """
     wanted = None if topics is None else set(topics)
@@ -1106,7 +1111,7 @@ def read_topic_arrays(path: str | os.PathLike[str], topics: Iterable[str] | None
             _warn_truncated(scan)
     for topic in sorted(wanted or ()):
         if topic not in got:
-            raise DomainError(f"topic {topic!r} is not in {path}; topics: {sorted(got)}")
+            raise MissingTopicError(f"topic {topic!r} is not in {path}; topics: {sorted(got)}")
         if got[topic]["msgtype"] not in ARRAY_TYPES:
             raise DomainError(f"topic {topic!r} is a {got[topic]['msgtype']}; arrays only for {ARRAY_TYPES}")
     return {topic: _assemble(topic, acc) for topic, acc in got.items() if acc["msgtype"] in ARRAY_TYPES}

@@ -26,8 +26,12 @@ lockstep_to_ring_ratio
     median over ``--pairs`` pairs (issue 3 asks >= 0.8).
 realtime_on_time_fraction_500hz / _1khz, bare_loop_on_time_fraction_500hz / _1khz
     fraction of /dar/joint_states intervals within ±20 % of the period with
-    the graph in realtime mode, beside a bare two-process timer loop: this VM
-    stalls 100-300 ms a few times a minute, so only the ratio means something.
+    the graph in realtime mode, beside a bare two-process timer loop, both
+    timed by the same subscriber process (ros_bench, after 50 start-up
+    messages; the graph was timed by an in-process Python-executor probe
+    before, whose own jitter halved its figure: 0.30-0.34 against 0.64-0.74
+    at 1 kHz, same hour): this VM stalls 100-300 ms a few times a minute, so
+    only the comparison means something.
 realtime_on_time_gap_pp_500hz / _1khz
     bare loop minus graph on-time fraction per interleaved pair [percentage
     points], median over the pairs (issue 3 asks <= 1).
@@ -193,39 +197,19 @@ def bench_lockstep(seconds: float = 4.0) -> dict:
 
 
 def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2) -> float | None:
-    """On-time fraction of /dar/joint_states intervals with the graph in realtime mode."""
-    import os
-
-    import rclpy
-    from rclpy.executors import SingleThreadedExecutor
-    from sensor_msgs.msg import JointState
-
-    from dar_control.nodes.common import STATE_QOS
+    """On-time fraction of /dar/joint_states intervals with the graph in
+    realtime mode, timed by the bare loop's own subscriber process
+    (ros_bench.loop_on_time_fraction, after the same 50 start-up messages), so
+    the two figures differ by the loop only."""
+    from . import ros_bench
 
     with _graph("realtime", seconds + 30.0, rate_hz) as (env, procs):
-        ctx = rclpy.Context()
-        rclpy.init(context=ctx, domain_id=int(env["ROS_DOMAIN_ID"]))
         try:
-            node = rclpy.create_node("dar_bench_probe", context=ctx)
-            arrivals: list[float] = []
-            node.create_subscription(JointState, "/dar/joint_states", lambda m: arrivals.append(time.monotonic()),
-                                     STATE_QOS)
-            exe = SingleThreadedExecutor(context=ctx)
-            exe.add_node(node)
-            deadline = time.monotonic() + 60.0
-            while len(arrivals) < 50 and time.monotonic() < deadline:     # graph up and running
-                exe.spin_once(timeout_sec=0.1)
-            arrivals.clear()
-            end = time.monotonic() + seconds
-            while time.monotonic() < end:
-                exe.spin_once(timeout_sec=0.05)
-        finally:
-            rclpy.try_shutdown(context=ctx)
-    if len(arrivals) < 10:
-        return None
-    dt = np.diff(arrivals)
-    period = 1.0 / rate_hz
-    return float(np.mean(np.abs(dt - period) <= tolerance * period))
+            res = ros_bench.loop_on_time_fraction("/dar/joint_states", rate_hz, seconds, tolerance=tolerance,
+                                                  env=env)
+        except RuntimeError:
+            return None
+    return res["on_time_fraction"]
 
 
 def bench_ros(pairs: int = 3) -> dict:

@@ -11,6 +11,9 @@ VM stalls now and then, so realtime figures need a bare run beside them).
   subscriber in another process measuring inter-arrival times. A tick is *on
   time* when its interval is within ±``tolerance`` (default 20 %) of the ideal
   period; the same figure is given for the publisher's send times.
+- :func:`loop_on_time_fraction` — the same subscriber process timing a
+  running graph's JointState topic (``dar-bench``'s realtime figures: one
+  measuring code for the graph and its bare baseline).
 - :func:`read_cost_us` — CPU per received JointState [us] in a subscriber
   process: rclpy's Python message + ``read_joint_state`` against a raw
   subscription + ``RawJointStateReader`` (what the controller and the fault
@@ -37,17 +40,24 @@ from typing import Any
 import numpy as np
 
 HERE = Path(__file__).resolve()
+LOOP_TOPIC = "/bench/loop"
 EXECUTORS = ("events", "single")
 
 
 # ----------------------------------------------------------------- parent side
 def _run_members(members: list[list[str]], result_path: Path, timeout_s: float,
-                 leader: int = 0) -> dict[str, Any]:
-    """Start member processes, wait for the leader to exit, stop the rest."""
+                 leader: int = 0, env: dict[str, str] | None = None) -> dict[str, Any]:
+    """Start member processes, wait for the leader to exit, stop the rest; on
+    a freshly leased domain, or in ``env``'s (a graph already running)."""
+    import contextlib
+
     from dar_control.nodes.common import DomainLease, ros_env_vars
-    with DomainLease() as lease, tempfile.TemporaryDirectory(prefix="dar_bench_") as logs:
-        env = ros_env_vars(lease.domain_id)
-        env["ROS_LOG_DIR"] = logs
+    with contextlib.ExitStack() as stack:
+        logs = stack.enter_context(tempfile.TemporaryDirectory(prefix="dar_bench_"))
+        if env is None:
+            lease = stack.enter_context(DomainLease())
+            env = ros_env_vars(lease.domain_id)
+        env = {**env, "ROS_LOG_DIR": logs}
         procs = [subprocess.Popen([sys.executable, str(HERE), *m], env=env, stdin=subprocess.DEVNULL,
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
                  for m in members]
@@ -71,7 +81,7 @@ def _run_members(members: list[list[str]], result_path: Path, timeout_s: float,
             raise RuntimeError(f"benchmark leader produced no result within {timeout_s} s; "
                                f"outputs:\n" + "\n---\n".join(outputs))
         res = json.loads(result_path.read_text())
-        res["domain_id"] = lease.domain_id
+        res["domain_id"] = int(env["ROS_DOMAIN_ID"])
         return res
 
 
@@ -100,7 +110,7 @@ def bare_loop_on_time_fraction(rate_hz: float, duration_s: float = 5.0, executor
         out = Path(tmp) / "loop.json"
         args = ["--rate", str(rate_hz), "--executor", executor]
         members = [["_loop_sub", *args, "--duration", str(duration_s), "--tolerance", str(tolerance),
-                    "--out", str(out)],
+                    "--skip", "50", "--out", str(out)],
                    ["_loop_pub", *args]]
         return _run_members(members, out, timeout_s + duration_s)
 
@@ -197,7 +207,7 @@ def _member_loop_pub(a: argparse.Namespace) -> int:
         def __init__(self) -> None:
             super().__init__("loop_pub")
             self.seq = 0
-            self.pub = self.create_publisher(Float64MultiArray, "/bench/loop", STATE_QOS)
+            self.pub = self.create_publisher(Float64MultiArray, LOOP_TOPIC, STATE_QOS)
             self.create_timer(1.0 / a.rate, self.tick)
 
         def tick(self) -> None:
@@ -212,45 +222,77 @@ def _on_time(intervals: np.ndarray, period: float, tol: float) -> float:
 
 
 def _member_loop_sub(a: argparse.Namespace) -> int:
+    """Inter-arrival times of ``--topic`` after ``--skip`` messages, for
+    ``--duration`` s. /bench/loop (the bare loop's Float64MultiArray: sequence
+    number, send time) gives losses and latency too; any other topic is taken
+    as a JointState, raw (arrival times only): the graph's /dar/joint_states
+    is measured by this same subscriber, so the two figures compare loops,
+    not measuring code."""
     from rclpy.node import Node
+    from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
     from dar_control.nodes.common import STATE_QOS, request_stop, run_node
     period = 1.0 / a.rate
+    bare = a.topic == LOOP_TOPIC
 
     class Sub(Node):
         def __init__(self) -> None:
             super().__init__("loop_sub")
+            self.seen = 0
             self.arrive: list[float] = []
             self.sent: list[float] = []
             self.seq: list[float] = []
-            self.create_subscription(Float64MultiArray, "/bench/loop", self.on_msg, STATE_QOS)
+            if bare:
+                self.create_subscription(Float64MultiArray, LOOP_TOPIC, self.on_msg, STATE_QOS)
+            else:
+                self.create_subscription(JointState, a.topic, self.on_msg, STATE_QOS, raw=True)
 
         def on_msg(self, msg: Any) -> None:
             now = time.monotonic()
+            self.seen += 1
+            if self.seen <= a.skip:                  # start-up: matching, first timer periods
+                return
             self.arrive.append(now)
-            self.seq.append(msg.data[0])
-            self.sent.append(msg.data[1])
+            if bare:
+                self.seq.append(msg.data[0])
+                self.sent.append(msg.data[1])
             if now - self.arrive[0] >= a.duration:
                 self.report()
                 request_stop()
 
         def report(self) -> None:
-            arr, sent, seq = (np.array(x) for x in (self.arrive, self.sent, self.seq))
-            ia, isend = np.diff(arr), np.diff(sent)
-            lat = (arr - sent) * 1e6
-            Path(a.out).write_text(json.dumps({
-                "rate_hz": a.rate, "tolerance": a.tolerance, "duration_s": round(arr[-1] - arr[0], 3),
-                "received": int(arr.size), "lost": int(seq[-1] - seq[0] + 1 - seq.size),
-                "achieved_hz": round((arr.size - 1) / (arr[-1] - arr[0]), 1),
-                "on_time_fraction": round(_on_time(ia, period, a.tolerance), 4),
-                "send_on_time_fraction": round(_on_time(isend, period, a.tolerance), 4),
-                "interval_p50_us": round(float(np.percentile(ia, 50)) * 1e6, 1),
-                "interval_p99_us": round(float(np.percentile(ia, 99)) * 1e6, 1),
-                "max_gap_ms": round(float(ia.max()) * 1e3, 2),
-                "latency_p50_us": round(float(np.percentile(lat, 50)), 1),
-                "latency_p99_us": round(float(np.percentile(lat, 99)), 1)}))
+            arr = np.array(self.arrive)
+            ia = np.diff(arr)
+            out = {"topic": a.topic, "rate_hz": a.rate, "tolerance": a.tolerance,
+                   "duration_s": round(arr[-1] - arr[0], 3), "received": int(arr.size),
+                   "achieved_hz": round((arr.size - 1) / (arr[-1] - arr[0]), 1),
+                   "on_time_fraction": round(_on_time(ia, period, a.tolerance), 4),
+                   "interval_p50_us": round(float(np.percentile(ia, 50)) * 1e6, 1),
+                   "interval_p99_us": round(float(np.percentile(ia, 99)) * 1e6, 1),
+                   "max_gap_ms": round(float(ia.max()) * 1e3, 2)}
+            if bare:
+                sent, seq = np.array(self.sent), np.array(self.seq)
+                lat = (arr - sent) * 1e6
+                out.update({"lost": int(seq[-1] - seq[0] + 1 - seq.size),
+                            "send_on_time_fraction": round(_on_time(np.diff(sent), period, a.tolerance), 4),
+                            "latency_p50_us": round(float(np.percentile(lat, 50)), 1),
+                            "latency_p99_us": round(float(np.percentile(lat, 99)), 1)})
+            Path(a.out).write_text(json.dumps(out))
 
     return run_node(Sub, [], a.executor)
+
+
+def loop_on_time_fraction(topic: str, rate_hz: float, duration_s: float = 5.0, executor: str = "events",
+                          tolerance: float = 0.2, skip: int = 50, timeout_s: float = 60.0,
+                          env: dict[str, str] | None = None) -> dict[str, Any]:
+    """On-time fraction of ``topic`` (a JointState stream at ``rate_hz``
+    published by a graph already running in ``env``'s domain), measured by the
+    bare loop's subscriber process."""
+    with tempfile.TemporaryDirectory(prefix="dar_loop_") as tmp:
+        out = Path(tmp) / "loop.json"
+        member = ["_loop_sub", "--rate", str(rate_hz), "--executor", executor, "--topic", topic,
+                  "--skip", str(skip), "--duration", str(duration_s), "--tolerance", str(tolerance), "--out", str(out)]
+        return _run_members([member], out, timeout_s + duration_s, env=env)
 
 
 def _member_reads_pub(a: argparse.Namespace) -> int:
@@ -334,6 +376,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--duration", type=float, default=5.0)
     ap.add_argument("--tolerance", type=float, default=0.2)
     ap.add_argument("--out", default="")
+    ap.add_argument("--topic", default=LOOP_TOPIC, help="_loop_sub: the topic to time")
+    ap.add_argument("--skip", type=int, default=50, help="_loop_sub: messages ignored at the start")
     a = ap.parse_args(argv)
     if a.what.startswith("_"):
         if a.what in ("_loop_pub", "_loop_sub"):

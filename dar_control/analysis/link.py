@@ -21,7 +21,7 @@ import numpy as np
 
 from ..errors import DomainError
 from ..recording import layout
-from ..recording.bag import MissingTopicError, read_topic_arrays
+from ..recording.bag import MissingTopicError, read_topic_arrays, recorded_topics
 
 #: a loop answers at least this share of the states to count as fed
 FED_SHARE = 0.9
@@ -57,6 +57,9 @@ def link_timeline(path: str | os.PathLike[str]) -> LinkTimeline | None:
     """The bridge's status windows in the recording at ``path``; None without a
     ``/dar/bridge_status`` topic (a simulated plant). DomainError if its layout
     is not the bridge's."""
+    topics = recorded_topics(path)
+    if topics is not None and layout.BRIDGE_STATUS not in topics:
+        return None                                   # without reading the recording
     try:
         st = read_topic_arrays(path, [layout.BRIDGE_STATUS])[layout.BRIDGE_STATUS]
     except MissingTopicError:

@@ -304,9 +304,13 @@ def _report_md(rep: Report, tables: str, title: str | None, command: str | None)
 
 def _links(runs: Sequence[LoadedRun]) -> dict[str, Any]:
     """label -> the bridge's status timeline, for runs recorded through the myRIO bridge."""
+    from dar_control.recording.bag import TruncatedBagWarning
+
     out = {}
     for r in runs:
-        tl = link_timeline(r.source) if r.source else None
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", TruncatedBagWarning)     # loading the run reported it
+            tl = link_timeline(r.source) if r.source else None
         if tl is not None and len(tl.t_s):
             out[r.label] = tl
     return out

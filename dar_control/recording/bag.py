@@ -1033,6 +1033,17 @@ def read_config(path: str | os.PathLike[str]) -> dict[str, Any]:
     return {}
 
 
+def recorded_topics(path: str | os.PathLike[str]) -> set[str] | None:
+    """The topics metadata.yaml lists (no MCAP read), None without a readable
+    metadata.yaml (a bag whose writer was killed: scan it instead)."""
+    meta = Path(path) / "metadata.yaml"
+    try:
+        info = yaml.safe_load(meta.read_text(encoding="utf-8"))["rosbag2_bagfile_information"]
+        return {t["topic_metadata"]["name"] for t in info.get("topics_with_message_count") or ()}
+    except (OSError, yaml.YAMLError, KeyError, TypeError):
+        return None
+
+
 # --------------------------------------------------------------------------- numpy fast path
 @dataclasses.dataclass(frozen=True)
 class TopicArrays:

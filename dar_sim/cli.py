@@ -132,20 +132,15 @@ def _session_timing(out: dict) -> dict:
 
 
 def _print_timing(metrics: dict) -> None:
-    """A realtime loop's metrics judge the controller only if the loop ran at
-    its rate: say when it did not (docs/hardware_bringup.md, section 4a)."""
-    from dar_control.analysis.link import FED_SHARE
-
+    """A realtime loop's metrics come with what the machine gave it: the
+    hypervisor's share of the CPU and, through the bridge, the link figures
+    (docs/hardware_bringup.md, section 4a)."""
     steal, link = metrics.get("hypervisor_steal"), metrics.get("link")
     if steal is not None:
         print(f"hypervisor steal during the run: {steal:.0%}")
     if link is not None:
         print(f"link: {link['state_rate_hz']:.0f} states/s, {link['command_rate_hz']:.0f} commands/s, round trip "
               f"p50 {link['rtt_us_p50'] or math.nan:.0f} us / p99 {link['rtt_us_p99'] or math.nan:.0f} us")
-        if not link["fed"]:
-            print(f"dar-sim: warning: the bridge sent {link['command_rate_hz']:.0f} commands/s for "
-                  f"{link['state_rate_hz']:.0f} states/s (below {FED_SHARE:.0%}): the loop could not answer every "
-                  "state (CPU starved), so these metrics judge this machine, not the controller", file=sys.stderr)
 
 
 def _sweep(a: argparse.Namespace, opts: RunOptions) -> int:

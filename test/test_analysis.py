@@ -278,9 +278,9 @@ def test_link_health_reads_the_bridge_status_of_active_windows(tmp_path, bags):
     # the ACTIVE windows only: k = 2..11, commands 300 x5 and 990 x5
     assert h.command_rate_hz == pytest.approx(645.0) and h.state_rate_hz == 1000.0
     assert h.rtt_us_p50 == pytest.approx(806.5) and h.rtt_us_p99 == 2000.0     # NaN windows skipped
-    assert h.active_s == pytest.approx(1.0) and not h.fed
-    fed = link_health(_bridge_bag(tmp_path / "b", [dict(r, command_rate_hz=950.0) for r in rows]))
-    assert fed.fed and health_dict(fed)["fed"] is True
+    assert h.active_s == pytest.approx(1.0)
+    nan_rtt = link_health(_bridge_bag(tmp_path / "b", [dict(r, rtt_us_p50=math.nan) for r in rows]))
+    assert health_dict(nan_rtt)["rtt_us_p50"] is None and health_dict(h)["command_rate_hz"] == pytest.approx(645.0)
     assert link_health(_bridge_bag(tmp_path / "c", [dict(r, state=1) for r in rows])) is None
     assert link_health(bags[0]) is None          # a simulated plant's recording has no link
     with pytest.raises(DomainError, match="bridge status layout"):
@@ -299,9 +299,9 @@ def test_report_shows_the_link_of_runs_through_the_bridge(tmp_path, runs):
                        tmp_path / "out", figures=True)
     doc = json.loads((tmp_path / "out" / "metrics.json").read_text())
     by = {e["label"]: e for e in doc["runs"]}
-    assert by["rig"]["link"]["command_rate_hz"] == 400.0 and by["rig"]["link"]["fed"] is False
+    assert by["rig"]["link"]["command_rate_hz"] == 400.0 and by["rig"]["link"]["rtt_us_p99"] == 6000.0
     assert "link" not in by["sim"]
     md = (tmp_path / "out" / "report.md").read_text()
-    assert "## myRIO link" in md and "| rig | 1000 | 400 | 1500 | 6000 | 1.8 | NO |" in md
+    assert "## myRIO link" in md and "| rig | 1000 | 400 | 1500 | 6000 | 1.8 |" in md
     img = mpimg.imread(rep.files["link_status"])
     assert img.shape[0] > 300 and img.std() > 0.01        # drawn, not blank

@@ -1,15 +1,18 @@
-"""Was a loop through the myRIO bridge fed? Its link figures from a recording.
+"""The myRIO link's figures from a recording (a run through the bridge).
 
-A run through the bridge (the rig, or ``dar-sim --plant myrio-emulator``) is
-judged by its metrics only if the loop ran at its rate. The bridge's
 ``/dar/bridge_status`` (``bridge_core.BRIDGE_STATUS_FIELDS``, one window per
-message) says so: while the link is ACTIVE it sends one COMMAND per effort
-it takes, and since its effort reader keeps the newest sample only
-(``nodes.common.LATEST_QOS``) a command rate below the state rate means the
-loop could not answer every state: efforts were merged, each one later.
-Measured through the emulated rig on this 2-core VM: ~1000 commands/s for
-1000 states/s in the runs that tracked like the direct plant (0.1°), 400-600
-in runs where arm 2 missed by 0.4-0.5° or diverged.
+message) says how the link ran: STATE frames per second, COMMAND frames per
+second and the command round trip (written -> acknowledged by a STATE).
+While ACTIVE the bridge sends one COMMAND per effort it takes; its effort
+reader keeps the newest sample only (``nodes.common.LATEST_QOS``), so
+efforts that arrive closer together than it takes them are merged and the
+command rate falls below the state rate. That is not by itself a starved
+loop: measured through the emulated rig (interleaved, same minutes), the
+old keep-last-10 reader sent 980-994 commands/s for 1000 states/s and the
+loop diverged in 2 of 3 runs (every torque ~10 ms old), the newest-only
+reader sent 590-775 and none diverged. The figures describe the link; they
+do not judge the loop (what would: the age of each applied torque, which
+effort_applied does not carry).
 """
 from __future__ import annotations
 
@@ -23,8 +26,6 @@ from ..errors import DomainError
 from ..recording import layout
 from ..recording.bag import MissingTopicError, read_topic_arrays, recorded_topics
 
-#: a loop answers at least this share of the states to count as fed
-FED_SHARE = 0.9
 _ACTIVE = 2          # bridge_core.LinkState.ACTIVE (no import of the hardware package here)
 
 
@@ -36,10 +37,6 @@ class LinkHealth(NamedTuple):
     command_rate_hz: float       # COMMAND frames sent per second [Hz]
     rtt_us_p50: float            # command written -> acknowledged, median of the windows' medians [us]
     rtt_us_p99: float            # the windows' 99th percentiles, median [us]
-
-    @property
-    def fed(self) -> bool:
-        return self.command_rate_hz >= FED_SHARE * self.state_rate_hz
 
 
 class LinkTimeline(NamedTuple):
@@ -97,4 +94,4 @@ def health_dict(h: LinkHealth | None) -> dict[str, Any] | None:
     """For the metrics JSON (NaN, a window without a round trip, as None)."""
     if h is None:
         return None
-    return {**{k: (None if math.isnan(x) else x) for k, x in h._asdict().items()}, "fed": h.fed}
+    return {k: (None if math.isnan(x) else x) for k, x in h._asdict().items()}

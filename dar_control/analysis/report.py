@@ -11,7 +11,7 @@ and calls :func:`write_report`, which writes into ``out_dir``:
                     (the stored run configuration) and ``load_warnings``;
                     for a run recorded through the myRIO bridge also
                     ``link`` (:func:`~.link.link_health`: states/s,
-                    commands/s, round trip, ``fed``)
+                    commands/s, round trip)
 ``metrics.md``      the Table-V comparison (:func:`~.table.format_comparison`,
                     whole-run rows, optionally the paper's Table V as a column
                     group) and a table of IAE / ITAE / max error per phase
@@ -38,7 +38,7 @@ from typing import Any, Mapping, Sequence
 
 from dar_control.errors import BagError, DarError
 
-from .link import FED_SHARE, health_dict, health_of, link_timeline
+from .link import health_dict, health_of, link_timeline
 from .metrics import run_metrics
 from .run import RunData
 from .table import format_comparison
@@ -276,16 +276,14 @@ def _report_md(rep: Report, tables: str, title: str | None, command: str | None)
     linked = [e for e in rep.metrics if e.get("link")]
     if linked:
         lines += ["## myRIO link", "",
-                  "Medians over the windows where the bridge drove the motors (`/dar/bridge_status`). "
-                  f"A run whose commands fall below {FED_SHARE:.0%} of its states could not answer every "
-                  "state: its metrics judge the machine, not the controller (docs/hardware_bringup.md §4a).", "",
-                  "| run | states/s | commands/s | round trip p50 (µs) | p99 (µs) | active (s) | fed |",
-                  "|---|---:|---:|---:|---:|---:|---|"]
+                  "Medians over the windows where the bridge drove the motors (`/dar/bridge_status`); "
+                  "what they mean: docs/hardware_bringup.md §4a.", "",
+                  "| run | states/s | commands/s | round trip p50 (µs) | p99 (µs) | active (s) |",
+                  "|---|---:|---:|---:|---:|---:|"]
         for e in linked:
             k = e["link"]
             lines.append(f"| {e['label']} | {k['state_rate_hz']:.0f} | {k['command_rate_hz']:.0f} | "
-                         f"{_num(k['rtt_us_p50'])} | {_num(k['rtt_us_p99'])} | {k['active_s']:.1f} | "
-                         f"{'yes' if k['fed'] else 'NO'} |")
+                         f"{_num(k['rtt_us_p50'])} | {_num(k['rtt_us_p99'])} | {k['active_s']:.1f} |")
         lines.append("")
     lines += ["Table V (paper) numbers are the authors' AIFO-FTSMC (FO = 0.95) column where shown; "
               "definitions of every metric: docs/metrics.md.", ""]

@@ -40,12 +40,17 @@ class RigResult:
 
 
 def run_rig(scn: Scenario, feedback_filter: str = "observer", delay_ms: tuple[int, int] = (2, 2),
-            seed: int = 0, encoder_cpr: int = 4096) -> RigResult:
+            seed: int = 0, encoder_cpr: int = 4096, merge: float = 0.0) -> RigResult:
     """Drive ``scn``'s path through the emulated rig; ``delay_ms`` = (min, max)
-    ticks between a state and its torque reaching the host (order kept)."""
+    ticks between a state and its torque reaching the host (order kept);
+    ``merge``: the share of torques that never reach the host, replaced by the
+    next one (what a newest-only reader does with efforts that arrive closer
+    together than it takes them; the myRIO holds the previous duty)."""
     lo, hi = int(delay_ms[0]), int(delay_ms[1])
     if not 0 <= lo <= hi:
         raise ValueError(f"delay_ms = {delay_ms} must be 0 <= min <= max")
+    if not 0.0 <= merge < 1.0:
+        raise ValueError(f"merge = {merge} must be in [0, 1)")
     rng = np.random.default_rng(seed)
     plant, ctrl, inj, traj = scn.make_plant(), scn.make_controller(), scn.make_injector(), scn.trajectory
     act, dev = Actuator(), DeviceSession(encoder_cpr=encoder_cpr)
@@ -84,7 +89,8 @@ def run_rig(scn: Scenario, feedback_filter: str = "observer", delay_ms: tuple[in
                              ("s", ctrl.last.s), ("sat", ctrl.last.saturated)):
                 rec[key][k] = val
             due = tick + int(rng.integers(lo, hi + 1))
-            pipe.append((max(due, pipe[-1][0]) if pipe else due, applied.copy()))
+            if not (merge and rng.random() < merge):
+                pipe.append((max(due, pipe[-1][0]) if pipe else due, applied.copy()))
             k += 1
         while pipe and pipe[0][0] <= tick:
             host.set_torque(pipe.popleft()[1], now)
@@ -94,7 +100,7 @@ def run_rig(scn: Scenario, feedback_filter: str = "observer", delay_ms: tuple[in
                   torque_applied=rec["applied"][m], U_hat=rec["U_hat"][m], s=rec["s"][m], saturated=rec["sat"][m],
                   segments=tuple(tuple(p) for p in traj.phases),
                   fault_onsets=tuple(sorted({f.onset for f in scn.faults})),
-                  meta=scn.describe() | {"rig": {"feedback_filter": feedback_filter, "delay_ms": [lo, hi]}})
+                  meta=scn.describe() | {"rig": {"feedback_filter": feedback_filter, "delay_ms": [lo, hi], "merge": merge}})
     return RigResult(run, (lo, hi), feedback_filter)
 
 
@@ -110,8 +116,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--delay-ms", type=_delay, default=(2, 2), help="state -> torque delay, N or MIN-MAX [ms]")
     ap.add_argument("--duration", type=float, default=None, help="seconds of the path (default: all)")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--merge", type=float, default=0.0,
+                    help="share of torques merged into the next one, never sent [0, 1) (default: %(default)s)")
     a = ap.parse_args(argv)
-    res = run_rig(build_scenario(RunOptions(duration=a.duration)), a.filter, a.delay_ms, a.seed)
+    res = run_rig(build_scenario(RunOptions(duration=a.duration)), a.filter, a.delay_ms, a.seed, merge=a.merge)
     m = run_metrics(res.run)
     for ph in ("phase1", "phase2"):
         if ph in m["phases"]:

@@ -240,29 +240,25 @@ def test_extra_rows_read_run_metrics_phase_keys(runs):
     assert {k for k, _, _ in EXTRA_ROWS} <= set(run_metrics(runs[0.9])["phases"]["phase1"])
 
 
-def _bridge_bag(path, rows):
-    """A bag with /dar/bridge_status rows (dicts of BRIDGE_STATUS_FIELDS) as the bridge publishes them."""
-    from dar_control.hardware.bridge_core import BRIDGE_STATUS_FIELDS
-    from dar_control.recording import layout, msgdefs
+def _status_bag(path, msgs):
+    """A bag with ``msgs`` (Float64MultiArray) on /dar/bridge_status, 100 ms apart."""
+    from dar_control.recording import layout
     from dar_control.recording.bag import BagWriter
 
     with BagWriter(path, config={}) as bag:
         bag.add_topic(layout.BRIDGE_STATUS, layout.TOPIC_TYPES[layout.BRIDGE_STATUS])
-        for i, r in enumerate(rows):
-            vec = [r.get(f, 0.0) for f in BRIDGE_STATUS_FIELDS]
-            msg = msgdefs.float64_multiarray(vec, [("field", BRIDGE_STATUS_FIELDS)])
+        for i, msg in enumerate(msgs):
             bag.write_message(layout.BRIDGE_STATUS, msg, (i + 1) * 100_000_000)
     return path
 
 
-def _bad_status_bag(path):
-    from dar_control.recording import layout, msgdefs
-    from dar_control.recording.bag import BagWriter
+def _bridge_bag(path, rows):
+    """/dar/bridge_status rows (dicts of BRIDGE_STATUS_FIELDS) as the bridge publishes them."""
+    from dar_control.hardware.bridge_core import BRIDGE_STATUS_FIELDS
+    from dar_control.recording import msgdefs
 
-    with BagWriter(path, config={}) as bag:
-        bag.add_topic(layout.BRIDGE_STATUS, layout.TOPIC_TYPES[layout.BRIDGE_STATUS])
-        bag.write_message(layout.BRIDGE_STATUS, msgdefs.float64_multiarray([1.0, 2.0], ["x"]), 1)
-    return path
+    return _status_bag(path, [msgdefs.float64_multiarray([r.get(f, 0.0) for f in BRIDGE_STATUS_FIELDS],
+                                                         [("field", BRIDGE_STATUS_FIELDS)]) for r in rows])
 
 
 def test_link_health_reads_the_bridge_status_of_active_windows(tmp_path, bags):
@@ -270,6 +266,7 @@ def test_link_health_reads_the_bridge_status_of_active_windows(tmp_path, bags):
 
     from dar_control.analysis.link import health_dict, link_health
     from dar_control.errors import DomainError
+    from dar_control.recording import msgdefs
 
     rows = [dict(stamp=0.1 * k, state=2 if 2 <= k < 12 else 1, state_rate_hz=1000.0,
                  command_rate_hz=(300.0 if k < 7 else 990.0) if 2 <= k < 12 else 50.0,
@@ -284,7 +281,7 @@ def test_link_health_reads_the_bridge_status_of_active_windows(tmp_path, bags):
     assert link_health(_bridge_bag(tmp_path / "c", [dict(r, state=1) for r in rows])) is None
     assert link_health(bags[0]) is None          # a simulated plant's recording has no link
     with pytest.raises(DomainError, match="bridge status layout"):
-        link_health(_bad_status_bag(tmp_path / "d"))
+        link_health(_status_bag(tmp_path / "d", [msgdefs.float64_multiarray([1.0, 2.0], ["x"])]))
 
 
 def test_report_shows_the_link_of_runs_through_the_bridge(tmp_path, runs):

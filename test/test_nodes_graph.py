@@ -82,6 +82,23 @@ def _malformed_states():
     return bad
 
 
+def _feed_until_answered(probe, topic, stamp_ns, what):
+    """Publish (reference, state) pairs 1 ms apart from ``stamp_ns`` until the
+    realtime controller answers on ``topic``: it ticks on a state with a fresh
+    reference already there, and the two topics' arrival order is not fixed."""
+    stamp = [stamp_ns]
+
+    def answered():
+        if probe.messages(topic):
+            return True
+        probe.publish(L.REFERENCE, joint_state_msg(NAMES, stamp[0], Q0, Z, Z), STATE_QOS)
+        probe.publish(L.JOINT_STATES, _state(stamp[0]), STATE_QOS)
+        stamp[0] += 1_000_000
+        return False
+
+    wait_until(answered, 30.0, what, interval=0.05)
+
+
 def test_controller_survives_malformed_input_and_goes_safe_when_stale(ros_env):
     probe = ros_env.probe()
     probe.subscribe(L.EFFORT_COMMAND, Float64MultiArray, STATE_QOS)
@@ -98,19 +115,7 @@ def test_controller_survives_malformed_input_and_goes_safe_when_stale(ros_env):
     assert node.alive()
     # a valid pair gives a command
     probe.clear(L.EFFORT_COMMAND)
-    # a valid pair gives a command; realtime ticks on a state with a fresh reference
-    # already there, and the two topics' arrival order is not fixed: repeat the pair
-    stamp = [6_000_000]
-
-    def pair_answered():
-        if probe.messages(L.EFFORT_COMMAND):
-            return True
-        probe.publish(L.REFERENCE, joint_state_msg(NAMES, stamp[0], Q0, Z, Z), STATE_QOS)
-        probe.publish(L.JOINT_STATES, _state(stamp[0]), STATE_QOS)
-        stamp[0] += 1_000_000
-        return False
-
-    wait_until(pair_answered, 30.0, "a command for a valid state and reference", interval=0.05)
+    _feed_until_answered(probe, L.EFFORT_COMMAND, 6_000_000, "a command for a valid state and reference")
     cmds = probe.messages(L.EFFORT_COMMAND)
     assert len(cmds[-1].data) == 4 and all(math.isfinite(x) for x in cmds[-1].data)
     # then silence: the watchdog sends zero torque and says so
@@ -131,20 +136,11 @@ def test_realtime_controller_answers_the_newest_state_after_a_stall(ros_env):
     node = start(ros_env, "controller", mode="realtime", stale_timeout_s=30.0)
     probe.wait_for_subscribers(L.JOINT_STATES, timeout=60.0)
     probe.wait_for_subscribers(L.REFERENCE, timeout=60.0)
-    stamp = [1_000_000]
 
     def answered_stamps():
         return {round(m.data[0] * 1e9 / 1e6) for m in probe.messages(L.CONTROLLER_STATE)}   # field stamp [ms]
 
-    def ticking():
-        if probe.messages(L.CONTROLLER_STATE):
-            return True
-        probe.publish(L.REFERENCE, joint_state_msg(NAMES, stamp[0], Q0, Z, Z), STATE_QOS)
-        probe.publish(L.JOINT_STATES, _state(stamp[0]), STATE_QOS)
-        stamp[0] += 1_000_000
-        return False
-
-    wait_until(ticking, 30.0, "the controller's first tick", interval=0.05)
+    _feed_until_answered(probe, L.CONTROLLER_STATE, 1_000_000, "the controller's first tick")
     first = 1000                                     # [ms]: well after the start-up pairs
     node.send_signal(signal.SIGSTOP)
     try:

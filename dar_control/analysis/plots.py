@@ -453,9 +453,9 @@ def object_path(runs: Runs, geometry: tuple[RobotParams, PaperTrajectory] | None
 def link_status(timelines: Sequence[tuple[str, Any]]) -> Figure:
     """The myRIO link over a run (not in the paper): states and commands per
     second, and the command round trip, per ``(label, analysis.link.LinkTimeline)``;
-    windows where the link was not ACTIVE (not driving) are shaded. A command
-    rate below the state rate while ACTIVE is a loop that could not answer
-    every state (docs/hardware_bringup.md §4a)."""
+    windows where the link was not ACTIVE (not driving) are shaded. While
+    ACTIVE, a command rate below the state rate is efforts merged by the
+    bridge's newest-only reader; how to read it: docs/hardware_bringup.md §4a."""
     fig = Figure(figsize=(8, 5.6), dpi=DPI)
     ax_r, ax_t = fig.subplots(2, 1, sharex=True)
     for (label, tl), c in zip(timelines, _colours(len(timelines))):

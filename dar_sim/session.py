@@ -55,8 +55,11 @@ class NodeProc:
             self.code = self.proc.poll()
         return self.code
 
-    def stop(self, timeout_s: float = 5.0) -> int:
-        """SIGINT, then SIGTERM, then SIGKILL, each given ``timeout_s``."""
+    def stop(self, timeout_s: float = 5.0, sigint_timeout_s: float = 15.0) -> int:
+        """SIGINT (given ``sigint_timeout_s``), then SIGTERM, then SIGKILL (each
+        ``timeout_s``). A clean exit (zero torque, up to 1 s of waiting for its
+        acks, DDS teardown) takes ~0.5 s idle; under load in CI a controller
+        took more than 5 s and the SIGTERM then counted as a failed node."""
         if self.proc is None:
             return 0
         for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGKILL):
@@ -64,7 +67,7 @@ class NodeProc:
                 break
             self.proc.send_signal(sig)
             try:
-                self.proc.wait(timeout_s)
+                self.proc.wait(sigint_timeout_s if sig == signal.SIGINT else timeout_s)
             except subprocess.TimeoutExpired:
                 continue
         self.code = self.proc.wait()

@@ -216,6 +216,25 @@ def test_lockstep_links_deliver_samples_sent_before_their_reader_matched(ros_env
     assert len(cmd.data) == 4 and all(math.isfinite(x) for x in cmd.data)
 
 
+def test_lockstep_controller_takes_reference_points_out_of_order(ros_env):
+    """Lockstep looks reference points up by stamp, so a point may arrive after
+    a later one (seen: the graph hung at t = 0 when a late-matched controller
+    got the planner's t = 1 ms point first and rejected t = 0 as going
+    backwards). Only a point at or before the answered state is rejected."""
+    probe = ros_env.probe()
+    node = start(ros_env, "controller")
+    probe.wait_for_subscribers(L.REFERENCE, timeout=60.0)
+    for ns in (2_000_000, 1_000_000):
+        probe.publish(L.REFERENCE, joint_state_msg(NAMES, ns, Q0, Z, Z), LOCKSTEP_QOS)
+    probe.publish(L.JOINT_STATES, _state(1_000_000), LOCKSTEP_QOS)
+    (cmd,) = probe.wait_for_messages(L.EFFORT_COMMAND, Float64MultiArray, count=1, timeout=60.0,
+                                     qos=LOCKSTEP_QOS)
+    assert len(cmd.data) == 4 and all(math.isfinite(x) for x in cmd.data)
+    probe.publish(L.REFERENCE, joint_state_msg(NAMES, 500_000, Q0, Z, Z), LOCKSTEP_QOS)
+    node.wait_for_output("stamp_backwards", timeout=30.0)
+    assert node.alive()
+
+
 def test_realtime_planner_holds_the_start_until_torque_reaches_the_plant(ros_env):
     """The path starts at the first /dar/effort_applied, not at the controller's
     first command (the injector may join later; the plant stays braked till then)."""

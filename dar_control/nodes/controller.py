@@ -28,7 +28,7 @@ from dar_control.params import N_JOINTS, RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import shift_reference
 
-from .common import STATE_QOS, MessageRejected, MonotonicStamp, RejectCounter, loop_qos, run_node
+from .common import STATE_QOS, MessageRejected, MonotonicStamp, Reason, RejectCounter, loop_qos, run_node
 from .params import ParamSpec, declare_parameters
 from .shared import SCENARIO_SPECS, ArrayMessage, Freshness, RawJointStateReader, scenario_data
 
@@ -92,7 +92,15 @@ class ControllerNode(Node):
             if r.stamp_ns in self.refs:      # a repeat (lockstep start handshake): nothing new
                 self.ref_fresh.mark()
                 return
-            self.ref_stamps.check(r.stamp_ns)
+            if not self.lockstep:
+                self.ref_stamps.check(r.stamp_ns)
+            elif self.last_stamp is not None and r.stamp_ns <= self.last_stamp:
+                # lockstep looks points up by stamp, so one may come after a later
+                # one (seen: a late-matched reader got t = 1 ms before t = 0, and
+                # rejecting t = 0 hung the graph); too old is a point whose state
+                # was answered
+                raise MessageRejected(Reason.STAMP_BACKWARDS,
+                                      f"reference {r.stamp_ns} ns at or before the answered state {self.last_stamp} ns")
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
             return

@@ -133,14 +133,13 @@ def _graph(mode: str, seconds: float, rate_hz: float = 1000.0):
     def run():
         env, lease = session_env({k: v for k, v in __import__("os").environ.items() if k != "ROS_DOMAIN_ID"})
         tmp = Path(tempfile.mkdtemp(prefix="dar_bench_"))
-        st = {"use_sim_time": mode == "lockstep", "mode": mode}
         procs = [NodeProc("plant", [_exe("plant"), *_ros_args({"mode": mode, "duration_s": seconds,
                                                                  "rate_hz": rate_hz, "min_subscribers": 2})],
                           tmp / "plant.log"),
-                 # on stamps, not on /clock, as in the session (session.node_commands)
+                 # on stamps, not on the node clock, as in the session (session.node_commands)
                  NodeProc("fault_injector", [_exe("fault_injector"), *_ros_args({"mode": mode})], tmp / "fi.log"),
                  NodeProc("controller", [_exe("controller"), *_ros_args({"mode": mode})], tmp / "c.log"),
-                 NodeProc("trajectory_planner", [_exe("trajectory_planner"), *_ros_args(st)],   # its 250 Hz default
+                 NodeProc("trajectory_planner", [_exe("trajectory_planner"), *_ros_args({"mode": mode})],  # 250 Hz
                           tmp / "tp.log")]
         try:
             for p in procs:

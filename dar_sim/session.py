@@ -119,9 +119,10 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
     sim_time = mode == "lockstep"
     common = {"mode": mode, "params_file": params_file or ""}
     st = {"use_sim_time": sim_time}
-    # the controller and the fault injector read no clock: in lockstep they run
-    # on the stamps of the states they answer (sim time), and use_sim_time
-    # would only subscribe each to /clock (docs/topics.md, "Time")
+    # the controller, the fault injector and the planner read no node clock in
+    # lockstep: they run on the stamps of the states they answer and of /clock
+    # (sim time), and use_sim_time would only subscribe each to /clock once
+    # more (docs/topics.md, "Time")
     ctrl = {**common, "controller": options.controller}
     if options.alpha is not None:
         ctrl["alpha"] = options.alpha
@@ -130,7 +131,7 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
     faults = {**common, "faults": options.faults}
     if options.kappa is not None:
         faults["kappa"] = options.kappa
-    plan = {**common, **st}
+    plan = dict(common)
     if options.arc_angle_deg is not None:
         plan["arc_angle_deg"] = options.arc_angle_deg
     from dar_control.recording import layout

@@ -11,10 +11,10 @@ NODES = (
     {"executable": "recorder", "name": "recorder", "sim_time": True,
      "parameters": {"output": "runs/launch"}},
     {"executable": "plant", "name": "plant", "sim_time": False, "parameters": {}},
-    # no clock read: they run on the stamps of the states they answer (docs/topics.md, "Time")
+    # no node clock read: they run on the stamps of what they answer (docs/topics.md, "Time")
     {"executable": "fault_injector", "name": "fault_injector", "sim_time": False, "parameters": {}},
     {"executable": "controller", "name": "controller", "sim_time": False, "parameters": {}},
-    {"executable": "trajectory_planner", "name": "trajectory_planner", "sim_time": True, "parameters": {}},
+    {"executable": "trajectory_planner", "name": "trajectory_planner", "sim_time": False, "parameters": {}},
 )
 PARAMS_FILE = "nodes.yaml"     # in share/dar_aifo/config
 #: run without the fault injector: the plant listens to the controller directly

@@ -15,6 +15,7 @@ from pathlib import Path
 
 from dar_control.controllers import CONTROLLERS, DEFAULT_CONTROLLER
 from dar_control.errors import DarError
+from dar_control.realtime import DEFAULT_PRIORITY, MAX_PRIORITY
 from dar_control.adaptation import READINGS
 
 from .scenario import RunOptions, build_scenario
@@ -33,6 +34,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="bag directory (default: runs/<timestamp>/ for ROS modes; offline records only if given)")
     p.add_argument("--plant", choices=("sim", "myrio-emulator"), default="sim",
                    help="what sits behind effort_applied: the simulated plant, or the myRIO bridge + emulator")
+    p.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY, metavar="N",
+                   help="realtime sessions: SCHED_FIFO priority of the loop's processes, 0 = the normal "
+                        f"scheduler, 1-{MAX_PRIORITY} (needs CAP_SYS_NICE or an rtprio limit; default: %(default)s)")
     p.add_argument("--controller", choices=CONTROLLERS, default=DEFAULT_CONTROLLER,
                    help="scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive (default: %(default)s)")
     p.add_argument("--alpha", type=float, default=None, help="fractional order of the surface, (0, 1) (default: 0.95)")
@@ -87,7 +91,8 @@ def main(argv: list[str] | None = None) -> int:
 
             from .session import run_session
 
-            out = run_session(opts, a.mode, a.record, plant=a.plant, progress=not a.no_progress)
+            out = run_session(opts, a.mode, a.record, plant=a.plant, progress=not a.no_progress,
+                              rt_priority=a.rt_priority)
             run, wall = load_run(out["bag"]), out["wall_time_s"]
             timing = _session_timing(out)
             steps = run.n_samples

@@ -52,6 +52,7 @@ import numpy as np
 from dar_control.errors import DarError, DomainError
 from dar_control.hardware import protocol as P
 from dar_control.hardware.bridge_core import Actuator, actuator_from_params, load_hardware_yaml
+from dar_control.realtime import PRIORITY_HELP, PRIORITY_RANGE, limit_blas_threads, set_realtime_priority
 
 from .myrio_device import DeviceSession
 
@@ -457,11 +458,17 @@ def parser() -> argparse.ArgumentParser:
     ap.add_argument("--silence-s", type=float, default=1.0, help="SIGUSR1: silent this long [s]")
     ap.add_argument("--unplug-s", type=float, default=1.0, help="SIGUSR2: unplugged this long [s]")
     ap.add_argument("--duration", type=float, help="exit after this many seconds")
+    ap.add_argument("--rt-priority", type=int, default=0, metavar="N",
+                    help=f"{PRIORITY_HELP} (the myRIO's loop is real-time; default 0)")
     return ap
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    ap = parser()
+    args = ap.parse_args(argv)
+    if not PRIORITY_RANGE[0] <= args.rt_priority <= PRIORITY_RANGE[1]:
+        ap.error(f"--rt-priority {args.rt_priority} is outside {list(PRIORITY_RANGE)}")
+    limit_blas_threads(1)
     try:
         actuator = actuator_from_params(load_hardware_yaml(args.config)).warm_up()
         plant = build_plant(args.params, args.attach_time, args.no_object)
@@ -488,6 +495,11 @@ def main(argv: list[str] | None = None) -> int:
     signal.signal(signal.SIGTERM, on_stop)
     signal.signal(signal.SIGUSR1, lambda s, f: emu.request("silent"))
     signal.signal(signal.SIGUSR2, lambda s, f: emu.request("unplug"))
+    why = set_realtime_priority(args.rt_priority)     # after start-up: imports and kernels at normal priority
+    if why is not None:
+        print(f"dar-myrio-emulator: warning: --rt-priority: {why}; running at normal priority", file=sys.stderr)
+    elif args.rt_priority:
+        print(f"myrio-emulator: SCHED_FIFO priority {args.rt_priority} on every thread", flush=True)
     try:
         port.open()
         print(f"myrio-emulator: serving {port.path}" + (f" (link {args.link})" if args.link else ""), flush=True)

@@ -27,6 +27,7 @@ from pathlib import Path
 from typing import Sequence
 
 from dar_control.errors import DarError
+from dar_control.realtime import DEFAULT_PRIORITY, PRIORITY_RANGE
 
 from .scenario import RunOptions, build_scenario
 
@@ -114,10 +115,14 @@ def session_env(base: dict | None = None) -> tuple[dict, object | None]:
 
 
 def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict, plant: str = "sim",
-                  params_file: str | None = None) -> list[tuple[str, list[str]]]:
-    """(name, argv) of every node of a session, recorder first."""
+                  params_file: str | None = None, rt_priority: int = 0) -> list[tuple[str, list[str]]]:
+    """(name, argv) of every node of a session, recorder first. ``rt_priority``
+    (realtime only): the SCHED_FIFO priority of the loop's processes (plant or
+    emulator and bridge, fault injector, controller, planner); the recorder
+    keeps the normal scheduler (dar_control/realtime.py)."""
     sim_time = mode == "lockstep"
-    common = {"mode": mode, "params_file": params_file or ""}
+    rt = rt_priority if mode == "realtime" else 0
+    common = {"mode": mode, "params_file": params_file or ""} | ({"rt_priority": rt} if rt else {})
     st = {"use_sim_time": sim_time}
     # the controller, the fault injector and the planner read no node clock in
     # lockstep: they run on the stamps of the states they answer and of /clock
@@ -146,10 +151,12 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
         # the emulated myRIO behind a real pty pair, and the bridge in front of it
         link = record_dir.parent / f".{record_dir.name}.myrio"
         emu = [_exe("dar-myrio-emulator"), "--pty", "--link", str(link), "--status-file", f"{link}.json",
-               "--control", f"{link}.ctl"] + (["--params", params_file] if params_file else [])
+               "--control", f"{link}.ctl"] + (["--params", params_file] if params_file else []) \
+            + (["--rt-priority", str(rt)] if rt else [])
         nodes.append(("myrio_emulator", emu))
         nodes.append(("myrio_bridge", [_exe("myrio_bridge"), *_ros_args(
-            {"port": str(link), "enabled": True, "stale_ms": 50.0, "use_sim_time": False, "min_subscribers": 3})]))
+            {"port": str(link), "enabled": True, "stale_ms": 50.0, "use_sim_time": False, "min_subscribers": 3}
+            | ({"rt_priority": rt} if rt else {}))]))
     else:
         raise SessionError(f"--plant {plant!r} is unknown; allowed {list(PLANTS)}")
     nodes += [("fault_injector", [_exe("fault_injector"), *_ros_args(faults)]),
@@ -159,15 +166,20 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
 
 
 def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | Path | None = None, *,
-                plant: str = "sim", progress: bool = True, timeout_s: float | None = None) -> dict:
+                plant: str = "sim", progress: bool = True, timeout_s: float | None = None,
+                rt_priority: int = DEFAULT_PRIORITY) -> dict:
     """Run one session; returns {'bag': path, 'wall_time_s', 'codes': {node: exit code}}.
 
     ``plant='myrio-emulator'`` replaces the plant node by the myRIO bridge and
     the emulator over a pty pair; that loop runs on wall-clock time, so the
-    session runs in realtime mode.
+    session runs in realtime mode. In realtime the loop's processes run
+    SCHED_FIFO at ``rt_priority`` (0: the normal scheduler; a node that may
+    not warns and runs normally).
     """
     if plant == "myrio-emulator":
         mode = "realtime"
+    if not PRIORITY_RANGE[0] <= rt_priority <= PRIORITY_RANGE[1]:
+        raise SessionError(f"--rt-priority {rt_priority} is outside {list(PRIORITY_RANGE)}")
     scn = build_scenario(options)                  # validates the options before any process starts
     config = scn.describe() | {"mode": mode, "plant": plant}
     record_dir = Path(record_dir) if record_dir else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
@@ -178,7 +190,7 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     logs.mkdir(parents=True, exist_ok=True)
     env, lease = session_env()
     procs = [NodeProc(n, argv, logs / f"{n}.log") for n, argv in
-             node_commands(options, mode, record_dir, config, plant, options.params)]
+             node_commands(options, mode, record_dir, config, plant, options.params, rt_priority)]
     budget = timeout_s if timeout_s is not None else 60.0 + scn.duration * (3.0 if mode == "lockstep" else 1.5)
     t0 = time.monotonic()
     interrupted = False

@@ -235,6 +235,38 @@ def test_lockstep_controller_takes_reference_points_out_of_order(ros_env):
     assert node.alive()
 
 
+def _policies(pid):
+    import os
+    out = {}
+    for tid in os.listdir(f"/proc/{pid}/task"):
+        try:
+            out[int(tid)] = (os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority)
+        except OSError:
+            continue
+    return out
+
+
+@pytest.mark.skipif(not hasattr(__import__("os"), "sched_setscheduler"), reason="Linux scheduling API")
+def test_rt_priority_raises_every_thread_of_a_realtime_node_only(ros_env):
+    """rt_priority: SCHED_FIFO on every thread of a realtime loop node (DDS and
+    executor threads included), after start-up; lockstep ignores it."""
+    import os
+
+    rt = start(ros_env, "controller", mode="realtime", rt_priority=20)
+    lock = start(ros_env, "fault_injector", rt_priority=20)
+    line = rt.wait_for_output("rt_priority:", timeout=60.0)
+    lock.wait_for_output("fault(s)", timeout=60.0)
+    if "not permitted" in line:
+        assert "CAP_SYS_NICE" in line and "normal priority" in line
+        assert all(p != os.SCHED_FIFO for p, _ in _policies(rt.pid).values())
+    else:
+        pol = _policies(rt.pid)
+        assert len(pol) >= 4 and all(p == (os.SCHED_FIFO, 20) for p in pol.values()), pol
+    assert all(p != os.SCHED_FIFO for p, _ in _policies(lock.pid).values())
+    assert "rt_priority" not in lock.output()
+    assert rt.stop() == 0 and lock.stop() == 0
+
+
 def test_realtime_planner_holds_the_start_until_torque_reaches_the_plant(ros_env):
     """The path starts at the first /dar/effort_applied, not at the controller's
     first command (the injector may join later; the plant stays braked till then)."""
@@ -344,3 +376,34 @@ def test_emulated_rig_session_runs_end_to_end_and_again_in_the_same_place(ros_en
         assert 0.0 <= m["hypervisor_steal"] <= 1.0 and m["link"]["state_rate_hz"] > 500, m.get("link")
         assert "link: " in p.stdout and "hypervisor steal during the run" in p.stdout
 
+
+
+def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
+    """Issue 5: the session through bridge + emulator over a pty tracks with
+    steady errors within 0.1 deg of the direct plant's (the offline run of the
+    same scenario, which the lockstep session equals to 1e-9 rad) in both
+    phases. It holds with the loop's processes SCHED_FIFO (the session's
+    default); at normal priority 0 of 3 runs here met it and 2 diverged
+    (docs/hardware_bringup.md §4a)."""
+    import json
+    import subprocess
+
+    from dar_control.analysis.metrics import run_metrics
+
+    duration = 6.0
+    env = {k: v for k, v in ros_env.env.items() if k != "ROS_DOMAIN_ID"}
+    out = tmp_path / "m.json"
+    p = subprocess.run([console_script("dar-sim"), "--plant", "myrio-emulator", "--duration", str(duration),
+                        "--record", str(tmp_path / "rig"), "--metrics-json", str(out), "--no-progress"],
+                       env=env, capture_output=True, text=True, timeout=600)
+    assert p.returncode == 0, p.stdout + p.stderr
+    m = json.loads(out.read_text())
+    if "not permitted" in "".join(f.read_text(errors="replace") for f in (tmp_path / ".rig.logs").glob("*.log")):
+        pytest.skip("SCHED_FIFO is not permitted here: the emulated rig runs at normal priority")
+    if m["hypervisor_steal"] > 0.25:
+        pytest.skip(f"the hypervisor took {m['hypervisor_steal']:.0%} of the CPU during the run: no realtime verdict")
+    ref = run_metrics(run_offline(build_scenario(RunOptions(duration=duration))).run)
+    for phase in ("phase1", "phase2"):
+        got = np.array(m["phases"][phase]["steady_state_error_deg"])
+        want = np.array(ref["phases"][phase]["steady_state_error_deg"])
+        assert np.abs(got - want).max() <= 0.1, (phase, got.round(3).tolist(), want.round(3).tolist(), m["link"])

@@ -35,7 +35,7 @@ from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import ConfigError
 from dar_control.model import DualArmModel
-from dar_control.nodes.shared import JointStateMessage, RawArrayReader, scenario_data
+from dar_control.nodes.shared import RT_PRIORITY_SPEC, JointStateMessage, RawArrayReader, realtime_priority, scenario_data
 from dar_control.params import RobotParams
 from dar_control.hardware import protocol as P
 from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NODE_NAME, Actuator, Backoff,
@@ -52,6 +52,7 @@ _RO = {"read_only": True}
 _4 = {"length": 4}
 
 SPECS: tuple[ParamSpec, ...] = (
+    RT_PRIORITY_SPEC,
     ParamSpec("port", "/dev/ttyUSB0", "serial device, pty path or pyserial URL of the myRIO link", **_RO),
     ParamSpec("baud", P.RECOMMENDED_BAUD, "UART baud rate (ignored by ptys)", range=(1200, 12_000_000), **_RO),
     ParamSpec("exclusive", True, "lock the port against a second opener (TIOCEXCL)", **_RO),
@@ -145,6 +146,7 @@ class MyrioBridgeNode(Node):
     def __init__(self, **kwargs: Any):
         super().__init__(NODE_NAME, **kwargs)
         self.params = p = declare_parameters(self, SPECS, check=_check, apply=self._apply)
+        self.rt_priority = realtime_priority(p)     # run_node raises the process to it
         log = self.get_logger()
         # Two threads need the GIL at 1 kHz here (the link thread and the
         # executor); CPython hands it over only every switch interval (5 ms by

@@ -102,6 +102,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from dar_control.errors import ConfigError, DarError, DimensionError, DomainError
+from dar_control.realtime import limit_blas_threads, set_realtime_priority
 
 JOINT_NAMES: tuple[str, ...] = ("q1", "q2", "q3", "q4")
 NAMESPACE = "/dar"
@@ -588,6 +589,23 @@ def _flush_publishers(node: Any, timeout_s: float) -> None:
             pass
 
 
+def _raise_priority(nodes: Sequence[Any]) -> None:
+    """SCHED_FIFO for the whole process at the highest ``rt_priority`` its
+    nodes ask for (an attribute, set by realtime loop nodes from their
+    ``rt_priority`` parameter), once they and the executor exist: start-up
+    (imports, kernel loading) stays at normal priority, the DDS and executor
+    threads already started are raised, later ones inherit it."""
+    priority = max((int(getattr(n, "rt_priority", 0)) for n in nodes), default=0)
+    if priority <= 0:
+        return
+    logger = nodes[0].get_logger()
+    why = set_realtime_priority(priority)
+    if why is None:
+        logger.info(f"rt_priority: SCHED_FIFO priority {priority} on every thread")
+    else:
+        logger.warning(f"rt_priority: {why}; running at normal priority")
+
+
 def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
              executor: str | None = None, *, flush_timeout_s: float = 1.0) -> int:
     """The Jazzy ``main()`` idiom with a safety hook; returns the process exit code.
@@ -620,6 +638,7 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
     code = EXIT_OK
     try:
         try:
+            limit_blas_threads(1)         # 4x4 matrices; spinning BLAS workers livelock SCHED_FIFO (realtime.py)
             made = node_factory()
             nodes = list(made) if isinstance(made, (list, tuple)) else [made]
         except (DarError, ParameterException) as err:
@@ -629,6 +648,7 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
             exe = make_executor(kind)
             for node in nodes:
                 exe.add_node(node)
+            _raise_priority(nodes)
             spin_until_done(exe, stop.future)
             code = stop.exit_code
     except (KeyboardInterrupt, ExternalShutdownException):

@@ -30,9 +30,11 @@ from dar_control.trajectory import shift_reference
 
 from .common import STATE_QOS, MessageRejected, MonotonicStamp, Reason, RejectCounter, loop_qos, run_node
 from .params import ParamSpec, declare_parameters
-from .shared import SCENARIO_SPECS, ArrayMessage, Freshness, RawJointStateReader, scenario_data
+from .shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, ArrayMessage, Freshness, RawJointStateReader, realtime_priority,
+                     scenario_data)
 
 SPECS = SCENARIO_SPECS + (
+    RT_PRIORITY_SPEC,
     ParamSpec("controller", DEFAULT_CONTROLLER, "Scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive",
               choices=CONTROLLERS, read_only=True),
     ParamSpec("alpha", 0.95, "Fractional order of the sliding surface [-]", range=(0.01, 0.99), read_only=True),
@@ -50,6 +52,7 @@ class ControllerNode(Node):
     def __init__(self) -> None:
         super().__init__("controller")
         self.p = declare_parameters(self, SPECS, apply=self._apply)
+        self.rt_priority = realtime_priority(self.p)     # run_node raises the process to it
         data = scenario_data(self.p["params_file"])
         cfg = ControllerConfig.from_scenario(data, self.p["controller"], alpha=self.p["alpha"],
                                              adaptation=self.p["adaptation"], integral_gain=self.p["integral_gain"])

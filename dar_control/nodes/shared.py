@@ -17,6 +17,8 @@ from dar_control.params import deep_update, load_yaml
 from dar_control.recording import msgdefs
 from dar_control.recording.layout import JOINT_NAMES
 
+from dar_control.realtime import PRIORITY_HELP, PRIORITY_RANGE
+
 from .common import JointArrays, MessageRejected, Reason, validate_float_array, validate_joint_state
 from .params import ParamSpec
 
@@ -28,6 +30,17 @@ SCENARIO_SPECS = (
     ParamSpec("mode", "lockstep", "lockstep: advance on sim time one step per command; realtime: wall-clock rate",
               choices=MODES, read_only=True),
 )
+
+
+#: the realtime loop nodes' priority (plant, controller, fault injector,
+#: planner, myRIO bridge); lockstep ignores it (it runs flat out: SCHED_FIFO
+#: would starve the recorder and the session)
+RT_PRIORITY_SPEC = ParamSpec("rt_priority", 0, PRIORITY_HELP, range=PRIORITY_RANGE, read_only=True)
+
+
+def realtime_priority(params: dict) -> int:
+    """The SCHED_FIFO priority a loop node asks run_node for: ``rt_priority`` in realtime, 0 in lockstep."""
+    return int(params["rt_priority"]) if params.get("mode", "realtime") == "realtime" else 0
 
 
 def scenario_data(params_file: str, overrides: dict | None = None) -> dict:

@@ -26,9 +26,10 @@ from dar_control.trajectory import PaperTrajectory, PathParams
 
 from .common import STATE_QOS, loop_qos, run_node, stamp_to_ns
 from .params import ParamSpec, declare_parameters
-from .shared import SCENARIO_SPECS, JointStateMessage, scenario_data
+from .shared import RT_PRIORITY_SPEC, SCENARIO_SPECS, JointStateMessage, realtime_priority, scenario_data
 
 SPECS = SCENARIO_SPECS + (
+    RT_PRIORITY_SPEC,
     ParamSpec("arc_angle_deg", 0.0, "Phase-2 arc angle [deg] (0: the scenario's, 45)", range=(0.0, 90.0),
               read_only=True),
     ParamSpec("rate_hz", 250.0, "Reference rate in realtime mode [Hz]; the controller moves the latest point "
@@ -41,6 +42,7 @@ class PlannerNode(Node):
     def __init__(self) -> None:
         super().__init__("trajectory_planner")
         self.p = declare_parameters(self, SPECS)
+        self.rt_priority = realtime_priority(self.p)     # run_node raises the process to it
         over = {"trajectory": {"arc_angle_deg": self.p["arc_angle_deg"]}} if self.p["arc_angle_deg"] else None
         data = scenario_data(self.p["params_file"], over)
         self.traj = PaperTrajectory(RobotParams.from_dict(data["robot"]), PathParams.from_dict(data["trajectory"]))

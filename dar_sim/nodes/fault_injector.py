@@ -26,13 +26,15 @@ from std_msgs.msg import Float64MultiArray
 from dar_control.errors import DarError
 from dar_control.nodes.common import STATE_QOS, MessageRejected, RejectCounter, loop_qos, run_node
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.shared import SCENARIO_SPECS, ArrayMessage, RawArrayReader, RawJointStateReader, scenario_data
+from dar_control.nodes.shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, ArrayMessage, RawArrayReader,
+                                      RawJointStateReader, realtime_priority, scenario_data)
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
 
 from ..faults import FaultInjector, load_faults
 
 SPECS = SCENARIO_SPECS + (
+    RT_PRIORITY_SPEC,
     ParamSpec("faults", "paper", "Fault set: 'paper' (eq. 63-64), 'none' or a YAML file"),
     ParamSpec("kappa", 0.01, "Scale of the paper's phi1 [N m]", range=(0.0, 100.0)),
     ParamSpec("enabled", True, "Inject the faults (false: pass the command through)"),
@@ -43,6 +45,7 @@ class FaultInjectorNode(Node):
     def __init__(self) -> None:
         super().__init__("fault_injector")
         self.p = declare_parameters(self, SPECS, apply=self._apply)
+        self.rt_priority = realtime_priority(self.p)     # run_node raises the process to it
         self.data = scenario_data(self.p["params_file"])
         self.injector = self._load(self.p["faults"], self.p["kappa"])
         self.injector.warm_up()          # else the first fault's onset loads the kernel: a 0.3 s stall

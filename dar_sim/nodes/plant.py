@@ -21,7 +21,8 @@ from std_msgs.msg import Float64MultiArray
 
 from dar_control.nodes.common import MessageRejected, RejectCounter, loop_qos, request_stop, run_node
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.shared import SCENARIO_SPECS, Freshness, JointStateMessage, RawArrayReader
+from dar_control.nodes.shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, Freshness, JointStateMessage, RawArrayReader,
+                                      realtime_priority)
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
 from dar_control.recording.msgdefs import encode_clock
@@ -29,6 +30,7 @@ from dar_control.recording.msgdefs import encode_clock
 from ..scenario import RunOptions, build_scenario
 
 SPECS = SCENARIO_SPECS + (
+    RT_PRIORITY_SPEC,
     ParamSpec("duration_s", 0.0, "Simulated time before the plant stops (0: the whole path) [s]",
               range=(0.0, 1e6), read_only=True),
     ParamSpec("rate_hz", 1000.0, "Step rate in realtime mode [Hz]", range=(1.0, 5000.0), read_only=True),
@@ -43,6 +45,7 @@ class PlantNode(Node):
     def __init__(self) -> None:
         super().__init__("plant")
         self.p = declare_parameters(self, SPECS)
+        self.rt_priority = realtime_priority(self.p)     # run_node raises the process to it
         scn = build_scenario(RunOptions(params=self.p["params_file"] or None,
                                         duration=self.p["duration_s"] or None))
         self.plant = scn.make_plant()

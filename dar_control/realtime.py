@@ -1,0 +1,88 @@
+"""Scheduling of a control-loop process (Linux): real-time priority and
+single-threaded BLAS. No ROS imports; the nodes call these through
+:func:`dar_control.nodes.common.run_node`, the myRIO emulator directly.
+
+Why real-time priority. A 1 kHz loop spread over processes (device, bridge,
+controller, fault injector) waits on the run queue at every hop when the
+machine is busy: measured here (2 vCPUs, docs/hardware_bringup.md §4a), the
+processes of an emulated-rig session waited 12-42 % of their time, the
+state -> torque round trip reached ~10 ms, and the loop (stable up to ~8 ms
+of delay) diverged in most runs. With SCHED_FIFO on the loop's processes the
+kernel runs them as soon as their input arrives; best-effort work (the
+recorder, a shell) takes the CPU they leave. This is what ros2_control's
+controller_manager does for its control thread (SCHED_FIFO priority 50 by
+default, a warning where it is not permitted).
+
+Why single-threaded BLAS. numpy's OpenBLAS starts one worker thread per CPU
+and its callers spin (``exec_blas``) until the workers are done. Under
+SCHED_FIFO a spinning caller keeps the CPU its own worker needs, and
+processes of the same priority never get it back: seen here as a plant and
+a controller at 100 % CPU each, the fault injector and the planner at 0 %
+for as long as the run lasted (perf: 99.9 % of the plant's samples in
+``exec_blas``). The loop's matrices are 4x4; BLAS threads cannot pay off.
+"""
+from __future__ import annotations
+
+import os
+
+#: highest priority accepted (Linux SCHED_FIFO: 1-99; 99 is the kernel's own watchdogs')
+MAX_PRIORITY = 98
+PRIORITY_RANGE = (0, MAX_PRIORITY)
+#: what a realtime ``dar-sim`` session gives its loop's processes (the
+#: controller_manager's default; measured: docs/hardware_bringup.md §4a)
+DEFAULT_PRIORITY = 50
+PRIORITY_HELP = ("SCHED_FIFO priority of every thread of this process in realtime mode (0: the normal "
+                 f"scheduler; 1-{MAX_PRIORITY}); needs CAP_SYS_NICE or an rtprio limit, else a warning and "
+                 "the normal scheduler")
+
+
+def limit_blas_threads(n: int = 1) -> None:
+    """At most ``n`` BLAS/OpenMP threads in the libraries loaded so far (numpy's OpenBLAS: import
+    numpy first), from now on (threadpoolctl)."""
+    from threadpoolctl import threadpool_limits
+
+    threadpool_limits(limits=n)
+
+
+def set_realtime_priority(priority: int) -> str | None:
+    """SCHED_FIFO at ``priority`` for every thread of this process.
+
+    Threads started afterwards inherit it from the thread that starts them.
+    ``priority`` 0 leaves the scheduler alone. Returns None on success, else
+    why it could not (the caller warns; the process keeps its normal
+    scheduling, nothing half-applied is left when the first thread is refused).
+    """
+    if not 0 <= priority <= MAX_PRIORITY:
+        raise ValueError(f"real-time priority {priority} is outside [0, {MAX_PRIORITY}]")
+    if priority == 0:
+        return None
+    if not hasattr(os, "sched_setscheduler"):
+        return "SCHED_FIFO is not available on this platform"
+    param = os.sched_param(priority)
+    try:
+        tids = sorted(int(t) for t in os.listdir("/proc/self/task"))
+    except OSError:
+        tids = [0]
+    for tid in tids:
+        try:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, param)
+        except ProcessLookupError:       # the thread ended meanwhile
+            continue
+        except PermissionError:
+            return (f"SCHED_FIFO priority {priority} not permitted: run with CAP_SYS_NICE or allow it in "
+                    f"/etc/security/limits.conf (e.g. '@realtime - rtprio {MAX_PRIORITY}', and the user in "
+                    "group realtime)")
+        except OSError as err:
+            return f"SCHED_FIFO priority {priority}: {err}"
+    return None
+
+
+def thread_policies() -> dict[int, tuple[int, int]]:
+    """(policy, priority) of every thread of this process, by thread id."""
+    out = {}
+    for t in os.listdir("/proc/self/task"):
+        try:
+            out[int(t)] = (os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
+        except OSError:
+            continue
+    return out

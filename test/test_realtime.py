@@ -1,0 +1,64 @@
+"""dar_control.realtime: SCHED_FIFO for every thread of a process (started
+ones and later ones), a clear refusal where it is not permitted, and BLAS
+limited to one thread. Each case runs in a child process: the test process
+itself must never become real-time."""
+import json
+import os
+import subprocess
+import sys
+
+import pytest
+
+from dar_control.realtime import MAX_PRIORITY, set_realtime_priority
+
+CHILD = r"""
+import json, os, sys, threading
+import numpy  # loaded before the limit, as in every node (threadpoolctl acts on loaded libraries)
+from dar_control.realtime import limit_blas_threads, set_realtime_priority, thread_policies
+stop = threading.Event()
+before = threading.Thread(target=stop.wait); before.start()          # a thread that exists already
+why = set_realtime_priority(int(sys.argv[1]))
+after = threading.Thread(target=stop.wait); after.start()            # one started afterwards
+pol = {tid: [p, prio] for tid, (p, prio) in thread_policies().items()}
+limit_blas_threads(1)
+from threadpoolctl import threadpool_info
+blas = [i["num_threads"] for i in threadpool_info() if i.get("user_api") == "blas"]
+stop.set(); before.join(); after.join()
+print(json.dumps({"why": why, "policies": pol, "fifo": os.SCHED_FIFO, "blas": blas}))
+"""
+
+
+def _child(priority):
+    out = subprocess.run([sys.executable, "-c", CHILD, str(priority)], capture_output=True, text=True, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _may_raise_priority():
+    try:
+        return os.sched_get_priority_max(os.SCHED_FIFO) > 0 and (
+            os.geteuid() == 0 or __import__("resource").getrlimit(__import__("resource").RLIMIT_RTPRIO)[0] > 0)
+    except (AttributeError, OSError):
+        return False
+
+
+@pytest.mark.skipif(not hasattr(os, "sched_setscheduler"), reason="Linux scheduling API")
+def test_every_thread_runs_fifo_or_the_refusal_says_how_to_allow_it():
+    res = _child(20)
+    policies = res["policies"].values()
+    assert len(res["policies"]) >= 3                    # main, the thread before, the thread after
+    if _may_raise_priority():
+        assert res["why"] is None
+        assert all(p == [res["fifo"], 20] for p in policies), res["policies"]
+    else:
+        assert "CAP_SYS_NICE" in res["why"] and "rtprio" in res["why"]
+        assert all(p[0] != res["fifo"] for p in policies)
+    assert res["blas"] and all(n == 1 for n in res["blas"])
+
+
+def test_priority_zero_changes_nothing_and_out_of_range_is_refused():
+    res = _child(0)
+    assert res["why"] is None and all(p[0] != res["fifo"] for p in res["policies"].values())
+    for bad in (-1, MAX_PRIORITY + 1):
+        with pytest.raises(ValueError, match=f"priority {bad} is outside"):
+            set_realtime_priority(bad)

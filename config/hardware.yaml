@@ -25,6 +25,8 @@ myrio_bridge:
     reconnect_initial_s: 0.05   # back-off after a failed open / lost port, doubling ...
     reconnect_max_s: 2.0        # ... up to this
     # ---- enable / e-stop (settable at runtime: ros2 param set /myrio_bridge enabled true)
+    rt_priority: 50             # SCHED_FIFO priority of the bridge's threads (0: normal scheduler;
+                                # needs CAP_SYS_NICE or an rtprio limit, else a warning)
     enabled: false              # drive the motors; a false -> true edge also clears latches
     min_subscribers: 0          # joint_states readers to wait for before enabled drives (dar-sim: 3)
     estop: false                # latch the myRIO's e-stop (clear: estop false, then enabled false -> true)

@@ -31,7 +31,9 @@ realtime_on_time_fraction_500hz / _1khz, bare_loop_on_time_fraction_500hz / _1kh
     messages; the graph was timed by an in-process Python-executor probe
     before, whose own jitter halved its figure: 0.30-0.34 against 0.64-0.74
     at 1 kHz, same hour): this VM stalls 100-300 ms a few times a minute, so
-    only the comparison means something.
+    only the comparison means something. The graph, the bare loop and the
+    timing subscriber run SCHED_FIFO at ``--rt-priority`` (default 50, a
+    realtime session's; 0: the normal scheduler for all).
 realtime_on_time_gap_pp_500hz / _1khz
     bare loop minus graph on-time fraction per interleaved pair [percentage
     points], median over the pairs (issue 3 asks <= 1).
@@ -50,6 +52,8 @@ import time
 from pathlib import Path
 
 import numpy as np
+
+from dar_control.realtime import DEFAULT_PRIORITY
 
 
 def _controller():
@@ -122,8 +126,9 @@ def bench_offline() -> dict:
             "offline_sim_time_s": scn.duration}
 
 
-def _graph(mode: str, seconds: float, rate_hz: float = 1000.0):
-    """Start the four nodes of a session (no recorder); yield the env and the plant's log."""
+def _graph(mode: str, seconds: float, rate_hz: float = 1000.0, rt_priority: int = 0):
+    """Start the four nodes of a session (no recorder; realtime: SCHED_FIFO at
+    ``rt_priority``, as a session's); yield the env and the processes."""
     import contextlib
     import tempfile
 
@@ -133,13 +138,14 @@ def _graph(mode: str, seconds: float, rate_hz: float = 1000.0):
     def run():
         env, lease = session_env({k: v for k, v in __import__("os").environ.items() if k != "ROS_DOMAIN_ID"})
         tmp = Path(tempfile.mkdtemp(prefix="dar_bench_"))
-        procs = [NodeProc("plant", [_exe("plant"), *_ros_args({"mode": mode, "duration_s": seconds,
+        common = {"mode": mode} | ({"rt_priority": rt_priority} if mode == "realtime" and rt_priority else {})
+        procs = [NodeProc("plant", [_exe("plant"), *_ros_args({**common, "duration_s": seconds,
                                                                  "rate_hz": rate_hz, "min_subscribers": 2})],
                           tmp / "plant.log"),
                  # on stamps, not on the node clock, as in the session (session.node_commands)
-                 NodeProc("fault_injector", [_exe("fault_injector"), *_ros_args({"mode": mode})], tmp / "fi.log"),
-                 NodeProc("controller", [_exe("controller"), *_ros_args({"mode": mode})], tmp / "c.log"),
-                 NodeProc("trajectory_planner", [_exe("trajectory_planner"), *_ros_args({"mode": mode})],  # 250 Hz
+                 NodeProc("fault_injector", [_exe("fault_injector"), *_ros_args(common)], tmp / "fi.log"),
+                 NodeProc("controller", [_exe("controller"), *_ros_args(common)], tmp / "c.log"),
+                 NodeProc("trajectory_planner", [_exe("trajectory_planner"), *_ros_args(common)],  # 250 Hz
                           tmp / "tp.log")]
         try:
             for p in procs:
@@ -195,29 +201,32 @@ def bench_lockstep(seconds: float = 4.0) -> dict:
     return out
 
 
-def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2) -> float | None:
+def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2,
+                   rt_priority: int = 0) -> float | None:
     """On-time fraction of /dar/joint_states intervals with the graph in
     realtime mode, timed by the bare loop's own subscriber process
-    (ros_bench.loop_on_time_fraction, after the same 50 start-up messages), so
-    the two figures differ by the loop only."""
+    (ros_bench.loop_on_time_fraction, after the same 50 start-up messages,
+    at the same ``rt_priority``), so the two figures differ by the loop only."""
     from . import ros_bench
 
-    with _graph("realtime", seconds + 30.0, rate_hz) as (env, procs):
+    with _graph("realtime", seconds + 30.0, rate_hz, rt_priority) as (env, procs):
         try:
             res = ros_bench.loop_on_time_fraction("/dar/joint_states", rate_hz, seconds, tolerance=tolerance,
-                                                  env=env)
+                                                  env=env, rt_priority=rt_priority)
         except RuntimeError:
             return None
     return res["on_time_fraction"]
 
 
-def bench_ros(pairs: int = 3) -> dict:
+def bench_ros(pairs: int = 3, rt_priority: int = DEFAULT_PRIORITY) -> dict:
     """The graph figures beside their bare baselines, in ``pairs`` interleaved
     (baseline, graph) pairs: this VM's speed drifts by up to 2x within
     minutes (the bare ring gave 568-3760 laps/s on one day, code unchanged),
     so one baseline and one graph run minutes apart compare two machines.
     Figures are medians over the pairs; the ratios are medians of the
-    per-pair ratios."""
+    per-pair ratios. The realtime graph, the bare loop and the timing
+    subscriber all run SCHED_FIFO at ``rt_priority``, as in a realtime session
+    (0: the normal scheduler for all)."""
     from . import ros_bench
 
     ring, lock, cpu = [], [], []
@@ -232,13 +241,14 @@ def bench_ros(pairs: int = 3) -> dict:
     for hz, tag in ((500.0, "500hz"), (1000.0, "1khz")):
         bare, graph = [], []
         for _ in range(pairs):
-            bare.append(ros_bench.bare_loop_on_time_fraction(hz)["on_time_fraction"])
-            graph.append(bench_realtime(hz))
+            bare.append(ros_bench.bare_loop_on_time_fraction(hz, rt_priority=rt_priority)["on_time_fraction"])
+            graph.append(bench_realtime(hz, rt_priority=rt_priority))
         out[f"bare_loop_on_time_fraction_{tag}"] = _median(bare)
         out[f"realtime_on_time_fraction_{tag}"] = _median(graph)
         out[f"realtime_on_time_gap_pp_{tag}"] = _median([100.0 * (a - b) if a is not None and b is not None else None
                                                         for a, b in zip(bare, graph)])
     out["ros_pairs"] = pairs
+    out["realtime_rt_priority"] = rt_priority
     return out
 
 
@@ -273,12 +283,14 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--no-ros", action="store_true", help="core figures only (no node processes)")
     p.add_argument("--pairs", type=int, default=3, help="interleaved (baseline, graph) pairs of the ROS "
                    "figures (default: %(default)s)")
+    p.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY, help="SCHED_FIFO priority of the "
+                   "realtime graph and its bare loop, as a realtime session's; 0 = normal (default: %(default)s)")
     a = p.parse_args(argv)
     figures: dict = {}
     parts = [("offline", bench_offline), ("full-memory GL", bench_full_memory_gl),
              ("controller", lambda: bench_controller(a.ticks))]
     if not a.no_ros:
-        parts += [("ROS graph", lambda: bench_ros(max(1, a.pairs))), ("recorder and bridge", bench_optional)]
+        parts += [("ROS graph", lambda: bench_ros(max(1, a.pairs), a.rt_priority)), ("recorder and bridge", bench_optional)]
     for name, fn in parts:
         print(f"measuring {name} ...", file=sys.stderr)
         figures.update(fn())

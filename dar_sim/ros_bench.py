@@ -104,11 +104,13 @@ def bare_ring_steps_per_s(n_procs: int = 4, steps: int = 3000, executor: str = "
 
 
 def bare_loop_on_time_fraction(rate_hz: float, duration_s: float = 5.0, executor: str = "events",
-                               tolerance: float = 0.2, timeout_s: float = 60.0) -> dict[str, Any]:
-    """On-time fraction of a bare two-process timer loop at ``rate_hz``."""
+                               tolerance: float = 0.2, timeout_s: float = 60.0,
+                               rt_priority: int = 0) -> dict[str, Any]:
+    """On-time fraction of a bare two-process timer loop at ``rate_hz``, both
+    processes SCHED_FIFO at ``rt_priority`` (0: the normal scheduler)."""
     with tempfile.TemporaryDirectory(prefix="dar_loop_") as tmp:
         out = Path(tmp) / "loop.json"
-        args = ["--rate", str(rate_hz), "--executor", executor]
+        args = ["--rate", str(rate_hz), "--executor", executor, "--rt-priority", str(rt_priority)]
         members = [["_loop_sub", *args, "--duration", str(duration_s), "--tolerance", str(tolerance),
                     "--skip", "50", "--out", str(out)],
                    ["_loop_pub", *args]]
@@ -206,6 +208,7 @@ def _member_loop_pub(a: argparse.Namespace) -> int:
     class Pub(Node):
         def __init__(self) -> None:
             super().__init__("loop_pub")
+            self.rt_priority = a.rt_priority      # run_node raises the process to it
             self.seq = 0
             self.pub = self.create_publisher(Float64MultiArray, LOOP_TOPIC, STATE_QOS)
             self.create_timer(1.0 / a.rate, self.tick)
@@ -238,6 +241,7 @@ def _member_loop_sub(a: argparse.Namespace) -> int:
     class Sub(Node):
         def __init__(self) -> None:
             super().__init__("loop_sub")
+            self.rt_priority = a.rt_priority
             self.seen = 0
             self.arrive: list[float] = []
             self.sent: list[float] = []
@@ -284,13 +288,14 @@ def _member_loop_sub(a: argparse.Namespace) -> int:
 
 def loop_on_time_fraction(topic: str, rate_hz: float, duration_s: float = 5.0, executor: str = "events",
                           tolerance: float = 0.2, skip: int = 50, timeout_s: float = 60.0,
-                          env: dict[str, str] | None = None) -> dict[str, Any]:
+                          env: dict[str, str] | None = None, rt_priority: int = 0) -> dict[str, Any]:
     """On-time fraction of ``topic`` (a JointState stream at ``rate_hz``
     published by a graph already running in ``env``'s domain), measured by the
-    bare loop's subscriber process."""
+    bare loop's subscriber process (SCHED_FIFO at ``rt_priority``, as the bare loop's)."""
     with tempfile.TemporaryDirectory(prefix="dar_loop_") as tmp:
         out = Path(tmp) / "loop.json"
         member = ["_loop_sub", "--rate", str(rate_hz), "--executor", executor, "--topic", topic,
+                  "--rt-priority", str(rt_priority),
                   "--skip", str(skip), "--duration", str(duration_s), "--tolerance", str(tolerance), "--out", str(out)]
         return _run_members([member], out, timeout_s + duration_s, env=env)
 
@@ -378,6 +383,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--out", default="")
     ap.add_argument("--topic", default=LOOP_TOPIC, help="_loop_sub: the topic to time")
     ap.add_argument("--skip", type=int, default=50, help="_loop_sub: messages ignored at the start")
+    ap.add_argument("--rt-priority", type=int, default=0, help="loop: SCHED_FIFO priority of both processes")
     a = ap.parse_args(argv)
     if a.what.startswith("_"):
         if a.what in ("_loop_pub", "_loop_sub"):
@@ -400,7 +406,8 @@ def main(argv: list[str] | None = None) -> int:
         if a.what in ("loop", "all"):
             for rate in a.rate:
                 print(json.dumps({"bench": "bare_loop", "executor": ex,
-                                  **bare_loop_on_time_fraction(rate, a.duration, ex, a.tolerance)}),
+                                  **bare_loop_on_time_fraction(rate, a.duration, ex, a.tolerance,
+                                                                 rt_priority=a.rt_priority)}),
                       flush=True)
     return 0
 

@@ -8,8 +8,9 @@ machine is busy: measured here (2 vCPUs, docs/hardware_bringup.md §4a), the
 processes of an emulated-rig session waited 12-42 % of their time, the
 state -> torque round trip reached ~10 ms, and the loop (stable up to ~8 ms
 of delay) diverged in most runs. With SCHED_FIFO on the loop's processes the
-kernel runs them as soon as their input arrives; best-effort work (the
-recorder, a shell) takes the CPU they leave. This is what ros2_control's
+kernel runs them as soon as their input arrives. The recorder must be
+real-time too, below the loop: at normal priority beside it, it was starved
+and lost up to 40 % of the commands (a session runs it 10 below). This is what ros2_control's
 controller_manager does for its control thread (SCHED_FIFO priority 50 by
 default, a warning where it is not permitted).
 

@@ -32,6 +32,8 @@ from dar_control.realtime import DEFAULT_PRIORITY, PRIORITY_RANGE
 from .scenario import RunOptions, build_scenario
 
 PLANTS = ("sim", "myrio-emulator")
+#: the recorder's SCHED_FIFO priority this far below the loop's in a realtime session
+RECORDER_PRIORITY_BELOW = 10
 
 
 class SessionError(DarError, RuntimeError):
@@ -119,7 +121,7 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
     """(name, argv) of every node of a session, recorder first. ``rt_priority``
     (realtime only): the SCHED_FIFO priority of the loop's processes (plant or
     emulator and bridge, fault injector, controller, planner); the recorder
-    keeps the normal scheduler (dar_control/realtime.py)."""
+    runs :data:`RECORDER_PRIORITY_BELOW` below it (dar_control/realtime.py)."""
     sim_time = mode == "lockstep"
     rt = rt_priority if mode == "realtime" else 0
     common = {"mode": mode, "params_file": params_file or ""} | ({"rt_priority": rt} if rt else {})
@@ -142,8 +144,11 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
     from dar_control.recording import layout
 
     topics = list(layout.RUN_TOPICS) + ([layout.BRIDGE_STATUS] if plant == "myrio-emulator" else [])
+    # below the loop, above everything else: at normal priority beside a SCHED_FIFO
+    # loop it lost ~40 % of the commands (docs/hardware_bringup.md §4a)
+    rec_rt = {"rt_priority": max(1, rt - RECORDER_PRIORITY_BELOW)} if rt else {}
     nodes = [("recorder", [_exe("recorder"), *_ros_args({**st, "output": str(record_dir), "topics": topics,
-                                                          "config_json": json.dumps(config)})])]
+                                                          "config_json": json.dumps(config), **rec_rt})])]
     if plant == "sim":
         nodes.append(("plant", [_exe("plant"), *_ros_args({**common, "duration_s": options.duration or 0.0,
                                                              "min_subscribers": 3})]))

@@ -378,24 +378,22 @@ def test_emulated_rig_session_runs_end_to_end_and_again_in_the_same_place(ros_en
 
 
 
-@pytest.mark.skipif(__import__("os").environ.get("DAR_RIG_TRACKING") != "1",
-                    reason="opt-in (DAR_RIG_TRACKING=1): on this 2-vCPU VM the emulated rig meets 0.1 deg in most "
-                           "runs at SCHED_FIFO, not reliably enough to gate CI (docs/hardware_bringup.md §4a)")
 def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
     """Issue 5: the session through bridge + emulator over a pty tracks with
     steady errors within 0.1 deg of the direct plant's (the offline run of the
     same scenario, which the lockstep session equals to 1e-9 rad) in both
-    phases, with the loop's processes SCHED_FIFO (the session's default). At
-    normal priority 0 of 3 runs here met it and 2 diverged; at priority 50
-    most runs meet it, but this 2-vCPU VM still stalls the whole loop for
-    100-300 ms now and then (docs/hardware_bringup.md §4a). So: up to three
-    runs, the first that meets it passes; runs with a stall (> 0.1 s between
-    the myRIO's states) or > 25 % steal give no verdict."""
+    phases, and the recorder loses nothing. With the loop's processes
+    SCHED_FIFO and the recorder just below them (the session's default);
+    at normal priority 0 of 3 runs here met it and 2 diverged
+    (docs/hardware_bringup.md §4a). This 2-vCPU VM still stalls now and then:
+    up to three runs, the first that meets it passes; a run with > 0.1 s
+    between recorded states or > 25 % steal gives no verdict."""
     import json
     import shutil
     import subprocess
 
     from dar_control.analysis.metrics import run_metrics
+    from dar_control.recording.bag import read_topic_arrays
 
     duration = 6.0
     env = {k: v for k, v in ros_env.env.items() if k != "ROS_DOMAIN_ID"}
@@ -409,6 +407,9 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
                            env=env, capture_output=True, text=True, timeout=600)
         assert p.returncode == 0, p.stdout + p.stderr
         m = json.loads(out.read_text())
+        arrays = read_topic_arrays(bag, [L.EFFORT_APPLIED, L.FAULT])
+        # the injector publishes both per command (and one more zero torque on exit)
+        assert 0 <= len(arrays[L.EFFORT_APPLIED]) - len(arrays[L.FAULT]) <= 1, "the recorder lost messages"
         if "not permitted" in "".join(f.read_text(errors="replace") for f in (tmp_path / ".rig.logs").glob("*.log")):
             pytest.skip("SCHED_FIFO is not permitted here: the emulated rig runs at normal priority")
         freeze = plant_freeze_s(bag)

@@ -75,6 +75,7 @@ from dar_control.errors import BagError, ConfigError
 from dar_control.nodes import common
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.recording import BagWriter, layout, msgdefs
+from dar_control.realtime import PRIORITY_HELP, PRIORITY_RANGE
 
 MSG_CLASSES = {layout.JOINT_STATE_TYPE: JointState, layout.FLOAT_ARRAY_TYPE: Float64MultiArray,
                layout.CLOCK_TYPE: ClockMsg}
@@ -82,6 +83,10 @@ MSG_CLASSES = {layout.JOINT_STATE_TYPE: JointState, layout.FLOAT_ARRAY_TYPE: Flo
 PUB_QOS = {t: common.CLOCK_PUB_QOS if t == layout.CLOCK else common.STATE_QOS for t in layout.TOPIC_TYPES}
 
 SPECS = [
+    # a realtime session sets it below the loop's: at normal priority, beside a
+    # SCHED_FIFO loop, this recorder lost ~40 % of /dar/effort_command (A/B)
+    ParamSpec("rt_priority", 0, PRIORITY_HELP.replace(" in realtime mode", ""), range=PRIORITY_RANGE,
+              read_only=True),
     ParamSpec("output", "", "bag directory to create (required); refused if it exists unless overwrite",
               read_only=True),
     ParamSpec("overwrite", False, "replace an existing bag directory at output", read_only=True),
@@ -124,6 +129,7 @@ class RecorderNode(Node):
     def __init__(self) -> None:
         super().__init__("recorder")
         self.params = p = declare_parameters(self, SPECS, check=_check)
+        self.rt_priority = p["rt_priority"]     # run_node raises the process to it
         config = json.loads(p["config_json"]) if p["config_json"].strip() else {}
         for topic in p["topics"]:   # load the typestore now: the first message of a topic must not stall
             msgdefs.msgdef(layout.TOPIC_TYPES[topic])

@@ -8,11 +8,11 @@ machine is busy: measured here (2 vCPUs, docs/hardware_bringup.md §4a), the
 processes of an emulated-rig session waited 12-42 % of their time, the
 state -> torque round trip reached ~10 ms, and the loop (stable up to ~8 ms
 of delay) diverged in most runs. With SCHED_FIFO on the loop's processes the
-kernel runs them as soon as their input arrives. The recorder must be
-real-time too, below the loop: at normal priority beside it, it was starved
-and lost up to 40 % of the commands (a session runs it 10 below). This is what ros2_control's
-controller_manager does for its control thread (SCHED_FIFO priority 50 by
-default, a warning where it is not permitted).
+kernel runs them as soon as their input arrives. This is what
+ros2_control's controller_manager does for its control thread (SCHED_FIFO
+priority 50 by default, a warning where it is not permitted). The recorder
+must be real-time too, below the loop: at normal priority beside it, it was
+starved and lost up to 40 % of the commands (a session runs it 10 below).
 
 Why single-threaded BLAS. numpy's OpenBLAS starts one worker thread per CPU
 and its callers spin (``exec_blas``) until the workers are done. Under
@@ -78,12 +78,12 @@ def set_realtime_priority(priority: int) -> str | None:
     return None
 
 
-def thread_policies() -> dict[int, tuple[int, int]]:
-    """(policy, priority) of every thread of this process, by thread id."""
+def thread_policies(pid: int | str = "self") -> dict[int, tuple[int, int]]:
+    """(policy, priority) of every thread of process ``pid`` (default this one), by thread id."""
     out = {}
-    for t in os.listdir("/proc/self/task"):
+    for t in os.listdir(f"/proc/{pid}/task"):
         try:
             out[int(t)] = (os.sched_getscheduler(int(t)), os.sched_getparam(int(t)).sched_priority)
-        except OSError:
+        except OSError:                  # the thread ended meanwhile
             continue
     return out

@@ -11,6 +11,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.nodes.common import LOCKSTEP_QOS, STATE_QOS, joint_state_msg
+from dar_control.realtime import thread_policies
 from dar_control.recording import layout as L
 from dar_sim.offline import run_offline
 from dar_sim.scenario import RunOptions, build_scenario
@@ -235,17 +236,6 @@ def test_lockstep_controller_takes_reference_points_out_of_order(ros_env):
     assert node.alive()
 
 
-def _policies(pid):
-    import os
-    out = {}
-    for tid in os.listdir(f"/proc/{pid}/task"):
-        try:
-            out[int(tid)] = (os.sched_getscheduler(int(tid)), os.sched_getparam(int(tid)).sched_priority)
-        except OSError:
-            continue
-    return out
-
-
 @pytest.mark.skipif(not hasattr(__import__("os"), "sched_setscheduler"), reason="Linux scheduling API")
 def test_rt_priority_raises_every_thread_of_a_realtime_node_only(ros_env):
     """rt_priority: SCHED_FIFO on every thread of a realtime loop node (DDS and
@@ -258,11 +248,11 @@ def test_rt_priority_raises_every_thread_of_a_realtime_node_only(ros_env):
     lock.wait_for_output("fault(s)", timeout=60.0)
     if "not permitted" in line:
         assert "CAP_SYS_NICE" in line and "normal priority" in line
-        assert all(p != os.SCHED_FIFO for p, _ in _policies(rt.pid).values())
+        assert all(p != os.SCHED_FIFO for p, _ in thread_policies(rt.pid).values())
     else:
-        pol = _policies(rt.pid)
+        pol = thread_policies(rt.pid)
         assert len(pol) >= 4 and all(p == (os.SCHED_FIFO, 20) for p in pol.values()), pol
-    assert all(p != os.SCHED_FIFO for p, _ in _policies(lock.pid).values())
+    assert all(p != os.SCHED_FIFO for p, _ in thread_policies(lock.pid).values())
     assert "rt_priority" not in lock.output()
     assert rt.stop() == 0 and lock.stop() == 0
 

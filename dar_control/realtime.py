@@ -26,15 +26,24 @@ from __future__ import annotations
 
 import os
 
+from dar_control.errors import ConfigError
+
 #: highest priority accepted (Linux SCHED_FIFO: 1-99; 99 is the kernel's own watchdogs')
 MAX_PRIORITY = 98
 PRIORITY_RANGE = (0, MAX_PRIORITY)
 #: what a realtime ``dar-sim`` session gives its loop's processes (the
 #: controller_manager's default; measured: docs/hardware_bringup.md §4a)
 DEFAULT_PRIORITY = 50
-PRIORITY_HELP = ("SCHED_FIFO priority of every thread of this process in realtime mode (0: the normal "
+PRIORITY_HELP = ("SCHED_FIFO priority of every thread of this process (0: the normal "
                  f"scheduler; 1-{MAX_PRIORITY}); needs CAP_SYS_NICE or an rtprio limit, else a warning and "
                  "the normal scheduler")
+
+
+def check_priority(priority: int, what: str = "real-time priority") -> int:
+    """``priority`` if it is in :data:`PRIORITY_RANGE`, else a ConfigError naming ``what``."""
+    if not PRIORITY_RANGE[0] <= priority <= PRIORITY_RANGE[1]:
+        raise ConfigError(f"{what} {priority} is outside {list(PRIORITY_RANGE)}")
+    return priority
 
 
 def limit_blas_threads(n: int = 1) -> None:
@@ -53,9 +62,7 @@ def set_realtime_priority(priority: int) -> str | None:
     why it could not (the caller warns; the process keeps its normal
     scheduling, nothing half-applied is left when the first thread is refused).
     """
-    if not 0 <= priority <= MAX_PRIORITY:
-        raise ValueError(f"real-time priority {priority} is outside [0, {MAX_PRIORITY}]")
-    if priority == 0:
+    if check_priority(priority) == 0:
         return None
     if not hasattr(os, "sched_setscheduler"):
         return "SCHED_FIFO is not available on this platform"

@@ -35,7 +35,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import math
 import os
 import random
 import select
@@ -52,7 +51,7 @@ import numpy as np
 from dar_control.errors import DarError, DomainError
 from dar_control.hardware import protocol as P
 from dar_control.hardware.bridge_core import Actuator, actuator_from_params, load_hardware_yaml
-from dar_control.realtime import PRIORITY_HELP, PRIORITY_RANGE, limit_blas_threads, set_realtime_priority
+from dar_control.realtime import PRIORITY_HELP, check_priority, limit_blas_threads, set_realtime_priority
 
 from .myrio_device import DeviceSession
 
@@ -466,8 +465,10 @@ def parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     ap = parser()
     args = ap.parse_args(argv)
-    if not PRIORITY_RANGE[0] <= args.rt_priority <= PRIORITY_RANGE[1]:
-        ap.error(f"--rt-priority {args.rt_priority} is outside {list(PRIORITY_RANGE)}")
+    try:
+        check_priority(args.rt_priority, "--rt-priority")
+    except DarError as err:
+        ap.error(str(err))
     limit_blas_threads(1)
     try:
         actuator = actuator_from_params(load_hardware_yaml(args.config)).warm_up()

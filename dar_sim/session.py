@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Sequence
 
 from dar_control.errors import DarError
-from dar_control.realtime import DEFAULT_PRIORITY, PRIORITY_RANGE
+from dar_control.realtime import DEFAULT_PRIORITY, check_priority
 
 from .scenario import RunOptions, build_scenario
 
@@ -124,7 +124,8 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
     runs :data:`RECORDER_PRIORITY_BELOW` below it (dar_control/realtime.py)."""
     sim_time = mode == "lockstep"
     rt = rt_priority if mode == "realtime" else 0
-    common = {"mode": mode, "params_file": params_file or ""} | ({"rt_priority": rt} if rt else {})
+    rt_param = {"rt_priority": rt} if rt else {}
+    common = {"mode": mode, "params_file": params_file or ""} | rt_param
     st = {"use_sim_time": sim_time}
     # the controller, the fault injector and the planner read no node clock in
     # lockstep: they run on the stamps of the states they answer and of /clock
@@ -160,8 +161,8 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
             + (["--rt-priority", str(rt)] if rt else [])
         nodes.append(("myrio_emulator", emu))
         nodes.append(("myrio_bridge", [_exe("myrio_bridge"), *_ros_args(
-            {"port": str(link), "enabled": True, "stale_ms": 50.0, "use_sim_time": False, "min_subscribers": 3}
-            | ({"rt_priority": rt} if rt else {}))]))
+            {"port": str(link), "enabled": True, "stale_ms": 50.0, "use_sim_time": False, "min_subscribers": 3,
+             **rt_param})]))
     else:
         raise SessionError(f"--plant {plant!r} is unknown; allowed {list(PLANTS)}")
     nodes += [("fault_injector", [_exe("fault_injector"), *_ros_args(faults)]),
@@ -183,8 +184,7 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     """
     if plant == "myrio-emulator":
         mode = "realtime"
-    if not PRIORITY_RANGE[0] <= rt_priority <= PRIORITY_RANGE[1]:
-        raise SessionError(f"--rt-priority {rt_priority} is outside {list(PRIORITY_RANGE)}")
+    check_priority(rt_priority, "--rt-priority")
     scn = build_scenario(options)                  # validates the options before any process starts
     config = scn.describe() | {"mode": mode, "plant": plant}
     record_dir = Path(record_dir) if record_dir else Path("runs") / time.strftime("%Y%m%d-%H%M%S")

@@ -85,7 +85,7 @@ PUB_QOS = {t: common.CLOCK_PUB_QOS if t == layout.CLOCK else common.STATE_QOS fo
 SPECS = [
     # a realtime session sets it below the loop's: at normal priority, beside a
     # SCHED_FIFO loop, this recorder lost ~40 % of /dar/effort_command (A/B)
-    ParamSpec("rt_priority", 0, PRIORITY_HELP.replace(" in realtime mode", ""), range=PRIORITY_RANGE,
+    ParamSpec("rt_priority", 0, PRIORITY_HELP, range=PRIORITY_RANGE,
               read_only=True),
     ParamSpec("output", "", "bag directory to create (required); refused if it exists unless overwrite",
               read_only=True),

@@ -35,7 +35,8 @@ SCENARIO_SPECS = (
 #: the realtime loop nodes' priority (plant, controller, fault injector,
 #: planner, myRIO bridge); lockstep ignores it (it runs flat out: SCHED_FIFO
 #: would starve the recorder and the session)
-RT_PRIORITY_SPEC = ParamSpec("rt_priority", 0, PRIORITY_HELP, range=PRIORITY_RANGE, read_only=True)
+RT_PRIORITY_SPEC = ParamSpec("rt_priority", 0, "In realtime mode: " + PRIORITY_HELP, range=PRIORITY_RANGE,
+                             read_only=True)
 
 
 def realtime_priority(params: dict) -> int:

@@ -31,9 +31,10 @@ realtime_on_time_fraction_500hz / _1khz, bare_loop_on_time_fraction_500hz / _1kh
     messages; the graph was timed by an in-process Python-executor probe
     before, whose own jitter halved its figure: 0.30-0.34 against 0.64-0.74
     at 1 kHz, same hour): this VM stalls 100-300 ms a few times a minute, so
-    only the comparison means something. The graph, the bare loop and the
-    timing subscriber run SCHED_FIFO at ``--rt-priority`` (default 50, a
-    realtime session's; 0: the normal scheduler for all).
+    only the comparison means something. The graph runs SCHED_FIFO as a
+    realtime session's: the loop at ``--rt-priority`` (default 50; 0: the
+    normal scheduler for all), the plant one above; the bare loop and the
+    timing subscriber at the plant's priority.
 realtime_on_time_gap_pp_500hz / _1khz
     bare loop minus graph on-time fraction per interleaved pair [percentage
     points], median over the pairs (issue 3 asks <= 1).
@@ -128,18 +129,19 @@ def bench_offline() -> dict:
 
 def _graph(mode: str, seconds: float, rate_hz: float = 1000.0, rt_priority: int = 0):
     """Start the four nodes of a session (no recorder; realtime: SCHED_FIFO at
-    ``rt_priority``, as a session's); yield the env and the processes."""
+    ``rt_priority``, the plant above it, as a session's); yield the env and the processes."""
     import contextlib
     import tempfile
 
-    from .session import NodeProc, _exe, _ros_args, session_env
+    from .session import NodeProc, _exe, _ros_args, device_priority, session_env
 
     @contextlib.contextmanager
     def run():
         env, lease = session_env({k: v for k, v in __import__("os").environ.items() if k != "ROS_DOMAIN_ID"})
         tmp = Path(tempfile.mkdtemp(prefix="dar_bench_"))
         common = {"mode": mode} | ({"rt_priority": rt_priority} if mode == "realtime" and rt_priority else {})
-        procs = [NodeProc("plant", [_exe("plant"), *_ros_args({**common, "duration_s": seconds,
+        dev = {"rt_priority": device_priority(rt_priority)} if "rt_priority" in common else {}
+        procs = [NodeProc("plant", [_exe("plant"), *_ros_args({**common, **dev, "duration_s": seconds,
                                                                  "rate_hz": rate_hz, "min_subscribers": 2})],
                           tmp / "plant.log"),
                  # on stamps, not on the node clock, as in the session (session.node_commands)
@@ -206,13 +208,15 @@ def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2,
     """On-time fraction of /dar/joint_states intervals with the graph in
     realtime mode, timed by the bare loop's own subscriber process
     (ros_bench.loop_on_time_fraction, after the same 50 start-up messages,
-    at the same ``rt_priority``), so the two figures differ by the loop only."""
+    at the plant's priority, as the bare loop), so the two figures differ by
+    the loop only."""
     from . import ros_bench
+    from .session import device_priority
 
     with _graph("realtime", seconds + 30.0, rate_hz, rt_priority) as (env, procs):
         try:
             res = ros_bench.loop_on_time_fraction("/dar/joint_states", rate_hz, seconds, tolerance=tolerance,
-                                                  env=env, rt_priority=rt_priority)
+                                                  env=env, rt_priority=device_priority(rt_priority))
         except RuntimeError:
             return None
     return res["on_time_fraction"]
@@ -224,10 +228,12 @@ def bench_ros(pairs: int = 3, rt_priority: int = DEFAULT_PRIORITY) -> dict:
     minutes (the bare ring gave 568-3760 laps/s on one day, code unchanged),
     so one baseline and one graph run minutes apart compare two machines.
     Figures are medians over the pairs; the ratios are medians of the
-    per-pair ratios. The realtime graph, the bare loop and the timing
-    subscriber all run SCHED_FIFO at ``rt_priority``, as in a realtime session
-    (0: the normal scheduler for all)."""
+    per-pair ratios. The realtime graph runs SCHED_FIFO as in a realtime
+    session: the loop at ``rt_priority``, the plant above it
+    (session.device_priority); the bare loop and the timing subscriber at the
+    plant's priority (0: the normal scheduler for all)."""
     from . import ros_bench
+    from .session import device_priority
 
     ring, lock, cpu = [], [], []
     for _ in range(pairs):
@@ -241,7 +247,9 @@ def bench_ros(pairs: int = 3, rt_priority: int = DEFAULT_PRIORITY) -> dict:
     for hz, tag in ((500.0, "500hz"), (1000.0, "1khz")):
         bare, graph = [], []
         for _ in range(pairs):
-            bare.append(ros_bench.bare_loop_on_time_fraction(hz, rt_priority=rt_priority)["on_time_fraction"])
+            # the bare loop at the plant's priority: it stands for the clock source
+            bare.append(ros_bench.bare_loop_on_time_fraction(hz, rt_priority=device_priority(rt_priority))
+                        ["on_time_fraction"])
             graph.append(bench_realtime(hz, rt_priority=rt_priority))
         out[f"bare_loop_on_time_fraction_{tag}"] = _median(bare)
         out[f"realtime_on_time_fraction_{tag}"] = _median(graph)

@@ -27,13 +27,24 @@ from pathlib import Path
 from typing import Sequence
 
 from dar_control.errors import DarError
-from dar_control.realtime import DEFAULT_PRIORITY, check_priority
+from dar_control.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
 
 from .scenario import RunOptions, build_scenario
 
 PLANTS = ("sim", "myrio-emulator")
 #: the recorder's SCHED_FIFO priority this far below the loop's in a realtime session
 RECORDER_PRIORITY_BELOW = 10
+#: the simulated plant or the myRIO emulator this far above the loop: it stands
+#: in for hardware, whose sampling clock does not wait for the controller's CPU
+#: (1 kHz on-time gap to a bare loop, median of 6 pairs: 8.9 pp at the loop's
+#: priority, -2.2 pp one above; docs/topics.md "Scheduling")
+DEVICE_PRIORITY_ABOVE = 1
+
+
+def device_priority(rt_priority: int) -> int:
+    """The SCHED_FIFO priority of the plant or emulator beside a loop at
+    ``rt_priority`` (0: the normal scheduler for all)."""
+    return min(rt_priority + DEVICE_PRIORITY_ABOVE, MAX_PRIORITY) if rt_priority else 0
 
 
 class SessionError(DarError, RuntimeError):
@@ -119,9 +130,10 @@ def session_env(base: dict | None = None) -> tuple[dict, object | None]:
 def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict, plant: str = "sim",
                   params_file: str | None = None, rt_priority: int = 0) -> list[tuple[str, list[str]]]:
     """(name, argv) of every node of a session, recorder first. ``rt_priority``
-    (realtime only): the SCHED_FIFO priority of the loop's processes (plant or
-    emulator and bridge, fault injector, controller, planner); the recorder
-    runs :data:`RECORDER_PRIORITY_BELOW` below it (dar_control/realtime.py)."""
+    (realtime only): the SCHED_FIFO priority of the loop's processes (bridge,
+    fault injector, controller, planner); the plant or the emulator runs
+    :data:`DEVICE_PRIORITY_ABOVE` above it, the recorder
+    :data:`RECORDER_PRIORITY_BELOW` below it (dar_control/realtime.py)."""
     sim_time = mode == "lockstep"
     rt = rt_priority if mode == "realtime" else 0
     rt_param = {"rt_priority": rt} if rt else {}
@@ -151,14 +163,15 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
     nodes = [("recorder", [_exe("recorder"), *_ros_args({**st, "output": str(record_dir), "topics": topics,
                                                           "config_json": json.dumps(config), **rec_rt})])]
     if plant == "sim":
-        nodes.append(("plant", [_exe("plant"), *_ros_args({**common, "duration_s": options.duration or 0.0,
+        dev_rt = {"rt_priority": device_priority(rt)} if rt else {}
+        nodes.append(("plant", [_exe("plant"), *_ros_args({**common, **dev_rt, "duration_s": options.duration or 0.0,
                                                              "min_subscribers": 3})]))
     elif plant == "myrio-emulator":
         # the emulated myRIO behind a real pty pair, and the bridge in front of it
         link = record_dir.parent / f".{record_dir.name}.myrio"
         emu = [_exe("dar-myrio-emulator"), "--pty", "--link", str(link), "--status-file", f"{link}.json",
                "--control", f"{link}.ctl"] + (["--params", params_file] if params_file else []) \
-            + (["--rt-priority", str(rt)] if rt else [])
+            + (["--rt-priority", str(device_priority(rt))] if rt else [])
         nodes.append(("myrio_emulator", emu))
         nodes.append(("myrio_bridge", [_exe("myrio_bridge"), *_ros_args(
             {"port": str(link), "enabled": True, "stale_ms": 50.0, "use_sim_time": False, "min_subscribers": 3,

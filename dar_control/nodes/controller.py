@@ -69,6 +69,7 @@ class ControllerNode(Node):
         self.last_stamp = None
         self.safe = False
         self.cmd_msg, self.state_msg = ArrayMessage(), ArrayMessage(L.CONTROLLER_FIELDS)
+        self.state_rows = np.zeros((len(L.CONTROLLER_FIELDS), N_JOINTS))
         loop = loop_qos(self.lockstep)
         self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, loop)
         self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, STATE_QOS)
@@ -147,8 +148,9 @@ class ControllerNode(Node):
             self.get_logger().info("inputs fresh again: control resumed")
             self.safe = False
         self.cmd_pub.publish(self.cmd_msg.serialized(tau))
-        last = self.core.last
-        rows = np.vstack([np.full(N_JOINTS, s.stamp_ns * 1e-9), last.e, last.s, last.U_hat, last.saturated, tau])
+        last, rows = self.core.last, self.state_rows      # rows refilled in place (np.vstack: 9 us)
+        rows[0], rows[1], rows[2], rows[3], rows[4], rows[5] = s.stamp_ns * 1e-9, last.e, last.s, last.U_hat, \
+            last.saturated, tau
         self.state_pub.publish(self.state_msg.serialized(rows))
 
     def watchdog(self) -> None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import array
 import math
+import operator
 import struct
 import time
 from typing import Any, Sequence
@@ -150,16 +151,25 @@ def read_joint_state(msg: JointState, required: Sequence[str] = ("position", "ve
 # rclpy's deserializer and the full checks, so a malformed message is
 # rejected with the same reason as before.
 
-def _fixed_runs(tmpl: bytes, keep: Sequence[tuple[int, int]]) -> list[tuple[int, int, bytes]]:
-    """(start, end, bytes) of the template's layout bytes: the encapsulation
-    header and ``keep`` (msgdefs' layout ranges), adjacent ranges merged."""
-    runs: list[list[int]] = []
-    for a, b in sorted([(0, 4), *keep]):
-        if runs and runs[-1][1] == a:
-            runs[-1][1] = b
-        else:
-            runs.append([a, b])
-    return [(a, b, tmpl[a:b]) for a, b in runs]
+class _LayoutCheck:
+    """Whether serialized bytes have a template's length and layout bytes: the
+    encapsulation header and ``keep`` (msgdefs' layout ranges: counts and
+    strings, not padding), adjacent ranges merged, compared in one go."""
+
+    def __init__(self, tmpl: bytes, keep: Sequence[tuple[int, int]]):
+        runs: list[list[int]] = []
+        for a, b in sorted([(0, 4), *keep]):
+            if runs and runs[-1][1] == a:
+                runs[-1][1] = b
+            else:
+                runs.append([a, b])
+        self.size = len(tmpl)
+        cuts = [slice(a, b) for a, b in runs]
+        self._take = operator.itemgetter(*cuts)
+        self._want = self._take(tmpl)
+
+    def __call__(self, raw: bytes) -> bool:
+        return len(raw) == self.size and self._take(raw) == self._want
 
 
 class RawJointStateReader:
@@ -170,18 +180,22 @@ class RawJointStateReader:
         z = np.zeros(self.n)
         tmpl = msgdefs.JointStateEncoder(names).encode(0, z, z, z)
         lay = msgdefs.parse_joint_state(tmpl)                  # keep: counts and strings, not padding
-        self.offsets = [off for off, _ in lay.arrays]
-        self.fixed = _fixed_runs(tmpl, lay.keep)
-        self.size = len(tmpl)
+        self.layout_check = _LayoutCheck(tmpl, lay.keep)
+        # one unpack: the stamp (bytes 4..12) and the three arrays at their offsets
+        fmt, pos = "<4xiI", 12
+        for off, _ in lay.arrays:
+            fmt, pos = fmt + f"{off - pos}x{self.n}d", off + 8 * self.n
+        self.unpack = struct.Struct(fmt).unpack_from
 
     def read(self, raw: bytes) -> JointArrays:
-        if len(raw) == self.size and all(raw[a:b] == t for a, b, t in self.fixed):
-            # copies: a read-only view of the bytes would make numba compile a
-            # second signature of every kernel it reaches (a stall mid-run)
-            arrs = [np.frombuffer(raw, "<f8", self.n, off).copy() for off in self.offsets]
-            if math.isfinite(float(arrs[0].sum() + arrs[1].sum() + arrs[2].sum())):
-                sec, nsec = struct.unpack_from("<iI", raw, 4)
-                return JointArrays(sec * 1_000_000_000 + nsec, *arrs)
+        if self.layout_check(raw):
+            v = self.unpack(raw)
+            if math.isfinite(sum(v[2:])):          # a NaN or an Inf anywhere makes the sum non-finite
+                # an owned, writable array: a read-only view of the bytes would
+                # make numba compile a second signature of every kernel it
+                # reaches (a stall mid-run); its rows are C-contiguous views
+                a = np.array(v[2:]).reshape(3, self.n)
+                return JointArrays(v[0] * 1_000_000_000 + v[1], a[0], a[1], a[2])
         return read_joint_state(_deserialize(raw, JointState), self.required, self.names)
 
 
@@ -195,15 +209,14 @@ class RawArrayReader:
         self.n, self.what = size, what
         tmpl = ArrayMessage().serialized(np.zeros(size))
         lay = msgdefs.parse_multiarray(tmpl)
-        self.offset = lay.data[0]
-        self.fixed = _fixed_runs(tmpl, lay.keep)
-        self.size = len(tmpl)
+        self.layout_check = _LayoutCheck(tmpl, lay.keep)
+        self.unpack = struct.Struct(f"<{lay.data[0]}x{size}d").unpack_from
 
     def read(self, raw: bytes) -> np.ndarray:
-        if len(raw) == self.size and all(raw[a:b] == t for a, b, t in self.fixed):
-            x = np.frombuffer(raw, "<f8", self.n, self.offset).copy()
-            if math.isfinite(float(x.sum())):
-                return x
+        if self.layout_check(raw):
+            v = self.unpack(raw)
+            if math.isfinite(sum(v)):
+                return np.array(v)
         return validate_float_array(_deserialize(raw, Float64MultiArray), self.n, self.what)
 
 

@@ -190,10 +190,14 @@ def test_plant_survives_malformed_commands(ros_env):
 
 
 def test_planner_publishes_the_path_start_on_clock(ros_env):
+    """... and survives a /clock that does not decode (it reads /clock raw)."""
     probe = ros_env.probe()
     probe.subscribe(L.REFERENCE, JointState, STATE_QOS)
-    start(ros_env, "trajectory_planner")
+    node = start(ros_env, "trajectory_planner")
     probe.wait_for_subscribers(L.CLOCK, timeout=60.0)
+    probe.publisher(L.CLOCK, Clock, LOCKSTEP_QOS).publish(b"\x00\x01\x00\x00\x07")   # 1 byte of a Time
+    node.wait_for_output("rejected message (undecodable)", timeout=30.0)
+    assert not probe.messages(L.REFERENCE)
     probe.publish(L.CLOCK, Clock(), LOCKSTEP_QOS)         # what the lockstep plant offers
     (ref,) = probe.wait_for_messages(L.REFERENCE, JointState, count=1, timeout=30.0)[:1]
     assert list(ref.name) == list(NAMES)

@@ -11,6 +11,7 @@ import time
 from typing import Any, Sequence
 
 import numpy as np
+from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, MultiArrayLayout
 
@@ -218,6 +219,23 @@ class RawArrayReader:
             if math.isfinite(sum(v)):
                 return np.array(v)
         return validate_float_array(_deserialize(raw, Float64MultiArray), self.n, self.what)
+
+
+class RawClockReader:
+    """Serialized ``rosgraph_msgs/Clock`` -> its time [ns]: little-endian CDR
+    read at a fixed offset (the plant's /clock, msgdefs.encode_clock), anything
+    else through rclpy's deserializer (rclpy's Python message costs this
+    node ~25 % of its per-step CPU: perf, ``clock__convert_to_py``)."""
+
+    _stamp = struct.Struct("<4xiI").unpack_from
+
+    def read(self, raw: bytes) -> int:
+        if len(raw) >= 12 and raw[:2] == b"\x00\x01":     # CDR, little-endian
+            sec, nsec = self._stamp(raw)
+        else:
+            t = _deserialize(raw, Clock).clock
+            sec, nsec = t.sec, t.nanosec
+        return sec * 1_000_000_000 + nsec
 
 
 def _deserialize(raw: bytes, msgtype: Any) -> Any:

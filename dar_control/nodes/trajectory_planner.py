@@ -24,9 +24,10 @@ from dar_control.params import RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import PaperTrajectory, PathParams
 
-from .common import STATE_QOS, loop_qos, run_node, stamp_to_ns
+from .common import STATE_QOS, MessageRejected, RejectCounter, loop_qos, run_node
 from .params import ParamSpec, declare_parameters
-from .shared import RT_PRIORITY_SPEC, SCENARIO_SPECS, JointStateMessage, realtime_priority, scenario_data
+from .shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, JointStateMessage, RawClockReader, realtime_priority,
+                     scenario_data)
 
 SPECS = SCENARIO_SPECS + (
     RT_PRIORITY_SPEC,
@@ -57,8 +58,11 @@ class PlannerNode(Node):
         self.pub = self.create_publisher(JointState, L.REFERENCE, loop_qos(lockstep))
         self.t0_ns = None
         if lockstep:
-            # reliable, transient local (not the TimeSource profile): a lost tick would stall lockstep
-            self.create_subscription(Clock, L.CLOCK, self.on_clock, loop_qos(True))
+            # reliable, transient local (not the TimeSource profile): a lost tick would stall lockstep;
+            # serialized, read by a fixed offset (shared.RawClockReader)
+            self.rejects = RejectCounter(self.get_logger())
+            self.read_clock = RawClockReader().read
+            self.create_subscription(Clock, L.CLOCK, self.on_clock, loop_qos(True), raw=True)
         else:
             self.first_cmd_sub = self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED,
                                                           self.on_first_command, STATE_QOS)
@@ -70,8 +74,12 @@ class PlannerNode(Node):
         q, qd, qdd = self.traj.sample(t_s)
         self.pub.publish(self.msg.serialized(stamp_ns, q, qd, qdd))   # effort = q̈_d [rad/s²]
 
-    def on_clock(self, msg: Clock) -> None:
-        ns = stamp_to_ns(msg.clock)
+    def on_clock(self, raw: bytes) -> None:
+        try:
+            ns = self.read_clock(raw)
+        except MessageRejected as err:
+            self.rejects.reject(err.reason, err.detail)
+            return
         if self.last_ns is None or ns <= self.last_ns:    # start (or /clock repeated at t = 0)
             self.publish_at(ns, ns * 1e-9)
         nxt = ns + self.dt_ns

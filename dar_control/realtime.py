@@ -94,3 +94,44 @@ def thread_policies(pid: int | str = "self") -> dict[int, tuple[int, int]]:
         except OSError:                  # the thread ended meanwhile
             continue
     return out
+
+
+# One SCHED_IDLE spinner per CPU: the user-space stand-in for the kernel's
+# ``idle=poll``. It runs only when nothing else wants the CPU (SCHED_IDLE
+# yields to every normal and real-time task), so the CPU never halts and a
+# task that wakes up finds it running. A halted vCPU of this VM takes
+# hundreds of us to wake: a bare 1 kHz timer loop on the idle machine kept
+# 0.55-0.63 of its periods within ±20 %, 0.992-0.998 with the spinners
+# (3 interleaved pairs each, docs/topics.md "Scheduling"). The spinner
+# stops when its parent goes (it checks on every turn).
+_SPIN = ("import os, sys; os.sched_setscheduler(0, os.SCHED_IDLE, os.sched_param(0)); p = int(sys.argv[1])\n"
+         "print('spinning', flush=True); sys.stdout.close()\n"
+         "while os.getppid() == p: pass")
+
+
+class CpusAwake:
+    """``with CpusAwake():`` one SCHED_IDLE busy loop per CPU (``n``: that many) for the block (see above)."""
+
+    def __init__(self, n: int | None = None):
+        self.n = n or len(os.sched_getaffinity(0))
+        self.procs: list = []
+
+    def __enter__(self) -> "CpusAwake":
+        import subprocess
+        import sys
+
+        self.procs = [subprocess.Popen([sys.executable, "-c", _SPIN, str(os.getpid())], stdout=subprocess.PIPE,
+                                       text=True) for _ in range(self.n)]
+        for p in self.procs:                 # each one idle-class and spinning before the block runs
+            if p.stdout.readline().strip() != "spinning":
+                self.__exit__()
+                raise OSError("a CPU spinner did not start (SCHED_IDLE refused?)")
+            p.stdout.close()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        for p in self.procs:
+            p.kill()
+        for p in self.procs:
+            p.wait()
+        self.procs = []

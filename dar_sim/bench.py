@@ -34,7 +34,8 @@ realtime_on_time_fraction_500hz / _1khz, bare_loop_on_time_fraction_500hz / _1kh
     only the comparison means something. The graph runs SCHED_FIFO as a
     realtime session's: the loop at ``--rt-priority`` (default 50; 0: the
     normal scheduler for all), the plant one above; the bare loop and the
-    timing subscriber at the plant's priority.
+    timing subscriber at the plant's priority. Both run with the CPUs kept
+    awake (``--no-idle-poll``: free to halt; see bench_ros).
 realtime_on_time_gap_pp_500hz / _1khz
     bare loop minus graph on-time fraction per interleaved pair [percentage
     points], median over the pairs (issue 3 asks <= 1).
@@ -222,7 +223,7 @@ def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2,
     return res["on_time_fraction"]
 
 
-def bench_ros(pairs: int = 3, rt_priority: int = DEFAULT_PRIORITY) -> dict:
+def bench_ros(pairs: int = 3, rt_priority: int = DEFAULT_PRIORITY, idle_poll: bool = True) -> dict:
     """The graph figures beside their bare baselines, in ``pairs`` interleaved
     (baseline, graph) pairs: this VM's speed drifts by up to 2x within
     minutes (the bare ring gave 568-3760 laps/s on one day, code unchanged),
@@ -231,7 +232,16 @@ def bench_ros(pairs: int = 3, rt_priority: int = DEFAULT_PRIORITY) -> dict:
     per-pair ratios. The realtime graph runs SCHED_FIFO as in a realtime
     session: the loop at ``rt_priority``, the plant above it
     (session.device_priority); the bare loop and the timing subscriber at the
-    plant's priority (0: the normal scheduler for all)."""
+    plant's priority (0: the normal scheduler for all). ``idle_poll``: the
+    on-time pairs run with the CPUs kept awake (realtime.CpusAwake, the
+    user-space ``idle=poll``), as a real-time host is tuned: else the bare
+    loop, which leaves the CPUs idle, measures this VM's wake-up from halt
+    (0.55-0.63 on time against 0.99 awake) and the graph, which keeps them
+    busy, beats its own baseline by up to 27 pp."""
+    import contextlib
+
+    from dar_control.realtime import CpusAwake
+
     from . import ros_bench
     from .session import device_priority
 
@@ -247,16 +257,18 @@ def bench_ros(pairs: int = 3, rt_priority: int = DEFAULT_PRIORITY) -> dict:
     for hz, tag in ((500.0, "500hz"), (1000.0, "1khz")):
         bare, graph = [], []
         for _ in range(pairs):
-            # the bare loop at the plant's priority: it stands for the clock source
-            bare.append(ros_bench.bare_loop_on_time_fraction(hz, rt_priority=device_priority(rt_priority))
-                        ["on_time_fraction"])
-            graph.append(bench_realtime(hz, rt_priority=rt_priority))
+            with CpusAwake() if idle_poll else contextlib.nullcontext():
+                # the bare loop at the plant's priority: it stands for the clock source
+                bare.append(ros_bench.bare_loop_on_time_fraction(hz, rt_priority=device_priority(rt_priority))
+                            ["on_time_fraction"])
+                graph.append(bench_realtime(hz, rt_priority=rt_priority))
         out[f"bare_loop_on_time_fraction_{tag}"] = _median(bare)
         out[f"realtime_on_time_fraction_{tag}"] = _median(graph)
         out[f"realtime_on_time_gap_pp_{tag}"] = _median([100.0 * (a - b) if a is not None and b is not None else None
                                                         for a, b in zip(bare, graph)])
     out["ros_pairs"] = pairs
     out["realtime_rt_priority"] = rt_priority
+    out["realtime_idle_poll"] = idle_poll
     return out
 
 
@@ -293,12 +305,15 @@ def main(argv: list[str] | None = None) -> int:
                    "figures (default: %(default)s)")
     p.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY, help="SCHED_FIFO priority of the "
                    "realtime graph and its bare loop, as a realtime session's; 0 = normal (default: %(default)s)")
+    p.add_argument("--no-idle-poll", action="store_true", help="time the realtime on-time pairs with the CPUs "
+                   "free to halt (default: kept awake by one SCHED_IDLE spinner per CPU, dar_control.realtime.CpusAwake)")
     a = p.parse_args(argv)
     figures: dict = {}
     parts = [("offline", bench_offline), ("full-memory GL", bench_full_memory_gl),
              ("controller", lambda: bench_controller(a.ticks))]
     if not a.no_ros:
-        parts += [("ROS graph", lambda: bench_ros(max(1, a.pairs), a.rt_priority)), ("recorder and bridge", bench_optional)]
+        parts += [("ROS graph", lambda: bench_ros(max(1, a.pairs), a.rt_priority, not a.no_idle_poll)),
+                  ("recorder and bridge", bench_optional)]
     for name, fn in parts:
         print(f"measuring {name} ...", file=sys.stderr)
         figures.update(fn())

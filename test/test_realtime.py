@@ -62,3 +62,38 @@ def test_priority_zero_changes_nothing_and_out_of_range_is_refused():
     for bad in (-1, MAX_PRIORITY + 1):
         with pytest.raises(ValueError, match=f"priority {bad} is outside"):
             set_realtime_priority(bad)
+
+
+ORPHAN = r"""
+import sys, time
+from dar_control.realtime import CpusAwake
+c = CpusAwake(1).__enter__()         # never left: this process exits with its spinner running
+print(c.procs[0].pid, flush=True)
+"""
+
+
+def _gone(pid, timeout=10.0):
+    import time
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                if f.read().rsplit(")", 1)[1].split()[0] == "Z":   # exited, not yet reaped
+                    return True
+        except FileNotFoundError:
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def test_cpus_awake_spins_one_idle_class_process_per_cpu_and_never_outlives_its_parent():
+    from dar_control.realtime import CpusAwake
+
+    with CpusAwake() as awake:
+        pids = [p.pid for p in awake.procs]
+        assert len(pids) == len(os.sched_getaffinity(0))
+        assert all(os.sched_getscheduler(pid) == os.SCHED_IDLE for pid in pids)
+    assert all(_gone(pid) for pid in pids)
+    out = subprocess.run([sys.executable, "-c", ORPHAN], capture_output=True, text=True, timeout=60)
+    assert out.returncode == 0, out.stderr
+    assert _gone(int(out.stdout.split()[0])), "the spinner outlived its parent"

@@ -147,6 +147,48 @@ def test_sim_time_log_times_and_overwrite(ros_env, ros):
     assert arr[layout.CLOCK].log_time.max() <= 7_500_000_000
 
 
+def test_records_malformed_messages_as_sent_and_survives_them(ros_env, ros):
+    """A recorder records the wire: NaN, wrong lengths, wrong names and bytes that
+    decode as nothing are written unchanged and counted; nothing of it stops the
+    node or its sim clock (a /clock that does not decode reaches rclpy's TimeSource too)."""
+    out = ros_env.tmp_path / "bag"
+    topics = [layout.CLOCK, layout.JOINT_STATES, layout.EFFORT_COMMAND]
+    proc = _start(ros_env, ros, out, use_sim_time=True, report_period_s=0.05, topics=topics)
+    probe = ros_env.probe()
+    pubs = {t: probe.publisher(t, type(_message(ros, t, 0)), ros["recorder"].PUB_QOS[t]) for t in topics}
+    _wait_matched(proc, ros, topics)
+    js = ros["joint_state_msg"]
+    sent = {layout.CLOCK: [b"\x00\x01\x00\x00\x07"],                                       # 1 byte of a Time
+            layout.JOINT_STATES: [js(("q1", "q2"), 5, [float("nan")] * 2), js(("q1", "q1", "q3", "q4"), 4, [0] * 4),
+                                  b"\x00\x01\x00\x00garbage"],
+            layout.EFFORT_COMMAND: [ros["Float64MultiArray"](data=[float("inf")]), b"\x00\x01"]}
+    from rclpy.serialization import deserialize_message
+    for t, ms in sent.items():
+        for m in ms:
+            pubs[t].publish(m)
+    n = sum(map(len, sent.values()))
+    _wait_received(proc, ros, n)
+    pubs[layout.CLOCK].publish(_message(ros, layout.CLOCK, 2000))     # the clock still moves the log time
+    pubs[layout.JOINT_STATES].publish(_message(ros, layout.JOINT_STATES, 2000))
+    _wait_received(proc, ros, n + 2)
+    assert proc.stop() == 0, proc.output()
+    with open(out / "bag_0.mcap", "rb") as f:
+        got: dict = {}
+        for _, ch, msg in make_reader(f).iter_messages():
+            got.setdefault(ch.topic, []).append((msg.log_time, msg.data))
+    for t in topics:
+        assert len(got[t]) == len(sent[t]) + (t != layout.EFFORT_COMMAND), t
+        for (_, d), m in zip(got[t], sent[t]):
+            if isinstance(m, bytes):       # unchanged, up to the zero padding DDS adds to a multiple of 4
+                assert d[:len(m)] == m and len(d) - len(m) < 4 and not any(d[len(m):]), (t, d, m)
+                continue
+            back = deserialize_message(d, type(m))
+            for field in ("name", "position", "data"):
+                if hasattr(m, field):
+                    np.testing.assert_array_equal(list(getattr(back, field)), list(getattr(m, field)), err_msg=t)
+    assert got[layout.JOINT_STATES][-1][0] == 2_000_000_000
+
+
 # --------------------------------------------------------------------------- 1 kHz publisher process
 def _pump(ros_env, ros, count, **params):
     out, go = ros_env.tmp_path / "bag", ros_env.tmp_path / "go"

@@ -265,6 +265,23 @@ def test_raw_array_reader():
             assert ei.value.reason == reason and "effort_command" in str(ei.value)
 
 
+def test_raw_clock_reader():
+    from builtin_interfaces.msg import Time
+    from rclpy.serialization import serialize_message
+    from rosgraph_msgs.msg import Clock
+
+    from dar_control.nodes.shared import RawClockReader
+    from dar_control.recording.msgdefs import encode_clock
+
+    reader = RawClockReader()
+    for ns in (0, 1, 999_999_999, 7_000_000_001, (2**31 - 1) * 10**9 + 999_999_999):
+        assert reader.read(encode_clock(ns)) == ns
+        assert reader.read(serialize_message(Clock(clock=Time(sec=ns // 10**9, nanosec=ns % 10**9)))) == ns
+    with pytest.raises(MessageRejected) as ei:
+        reader.read(b"\x00\x01\x00\x00\x07")                     # 1 byte of a Time
+    assert ei.value.reason == Reason.UNDECODABLE
+
+
 def test_monotonic_stamp():
     m = MonotonicStamp()
     assert m.check(ns_to_stamp(100)) == 100

@@ -224,8 +224,9 @@ class RawArrayReader:
 class RawClockReader:
     """Serialized ``rosgraph_msgs/Clock`` -> its time [ns]: little-endian CDR
     read at a fixed offset (the plant's /clock, msgdefs.encode_clock), anything
-    else through rclpy's deserializer (rclpy's Python message costs this
-    node ~25 % of its per-step CPU: perf, ``clock__convert_to_py``)."""
+    else through rclpy's deserializer. rclpy's Python message cost the planner
+    74-81 against 63-67 us of main-thread CPU per lockstep step (perf:
+    ``clock__convert_to_py``, attribute lookups)."""
 
     _stamp = struct.Struct("<4xiI").unpack_from
 

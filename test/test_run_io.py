@@ -275,3 +275,32 @@ def test_realtime_time_starts_at_the_first_applied_torque(tmp_path):
     assert len(back.t) == 400
     assert back.t[120] == pytest.approx(0.0, abs=1e-9)
     assert back.t[0] == pytest.approx(-0.120, abs=1e-9)
+
+
+def test_realtime_states_after_the_last_answered_one_are_no_loss(tmp_path):
+    """The plant (or the emulated rig) streams on after the controller stopped:
+    those states are dropped without a warning; a hole in between is counted."""
+    import warnings
+
+    js = msgdefs.JointStateEncoder(layout.JOINT_NAMES)
+    cmd = msgdefs.MultiArrayEncoder(4, [layout.JOINT_DIM])
+    z, n = np.zeros(4), 300
+
+    def bag(name, unanswered):
+        with BagWriter(tmp_path / name, config={"mode": "realtime", "segments": []}) as b:
+            for topic in (layout.JOINT_STATES, layout.REFERENCE, layout.EFFORT_COMMAND):
+                b.add_topic(topic, layout.TOPIC_TYPES[topic])
+            for k in range(n):
+                ns = 5_000_000_000 + k * 1_000_000
+                b.write(layout.REFERENCE, js.encode(ns, z + k, z, z), ns - 30_000)
+                b.write(layout.JOINT_STATES, js.encode(ns, z + k, z, z), ns)
+                if k not in unanswered:
+                    b.write(layout.EFFORT_COMMAND, cmd.encode(z + k), ns + 100_000)
+        return tmp_path / name
+
+    tail = set(range(n - 50, n))                 # the controller is gone, the plant streams on
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert len(load_run(bag("tail", tail)).t) == n - 50
+    with pytest.warns(UserWarning, match=f"1 of {n - 50} joint-state samples"):
+        assert len(load_run(bag("hole", tail | {200})).t) == n - 51

@@ -388,12 +388,17 @@ def load_run(path: str | os.PathLike[str]) -> RunData:
         applied = fields["torque_applied"]
         live = keep if applied is None else keep & np.isfinite(applied).all(axis=1)
         t = t - t[live if live.any() else keep][0]
-    # realtime: the plant streams before the rest of the graph is up; samples
-    # before the first answered one are expected, not a loss worth a warning
-    lead = int(np.argmax(keep)) if config.get("mode") == "realtime" and keep.any() else 0
-    lost = int(np.count_nonzero(~keep[lead:]))
+    # realtime: the plant streams before the rest of the graph is up and after
+    # it stopped (an emulated-rig session: ~1.5 s of states after the last
+    # command); samples before the first answered one and after the last are
+    # expected, not a loss worth a warning
+    lead, tail = 0, len(keep)
+    if config.get("mode") == "realtime" and keep.any():
+        answered = np.flatnonzero(keep)
+        lead, tail = int(answered[0]), int(answered[-1]) + 1
+    lost = int(np.count_nonzero(~keep[lead:tail]))
     if lost:
-        warnings.warn(f"{path}: {lost} of {len(keep) - lead} joint-state samples have no matching reference or "
+        warnings.warn(f"{path}: {lost} of {tail - lead} joint-state samples have no matching reference or "
                       f"torque command (or non-finite values) and were dropped", stacklevel=2)
     if np.count_nonzero(keep) < 2:
         raise DomainError(f"{path}: fewer than 2 joint-state samples have a matching reference and torque "

@@ -223,7 +223,7 @@ def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2,
     return res["on_time_fraction"]
 
 
-def bench_ros(pairs: int = 3, rt_priority: int = DEFAULT_PRIORITY, idle_poll: bool = True) -> dict:
+def bench_ros(pairs: int = 5, rt_priority: int = DEFAULT_PRIORITY, idle_poll: bool = True) -> dict:
     """The graph figures beside their bare baselines, in ``pairs`` interleaved
     (baseline, graph) pairs: this VM's speed drifts by up to 2x within
     minutes (the bare ring gave 568-3760 laps/s on one day, code unchanged),
@@ -301,7 +301,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ticks", type=int, default=1_000_000, help="controller ticks (default: %(default)s)")
     p.add_argument("--json", default=None, metavar="PATH", help="write the figures as JSON")
     p.add_argument("--no-ros", action="store_true", help="core figures only (no node processes)")
-    p.add_argument("--pairs", type=int, default=3, help="interleaved (baseline, graph) pairs of the ROS "
+    p.add_argument("--pairs", type=int, default=5, help="interleaved (baseline, graph) pairs of the ROS "
                    "figures (default: %(default)s)")
     p.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY, help="SCHED_FIFO priority of the "
                    "realtime graph and its bare loop, as a realtime session's; 0 = normal (default: %(default)s)")

@@ -41,6 +41,10 @@ realtime_on_time_gap_pp_500hz / _1khz
     points], median over the pairs (issue 3 asks <= 1).
     Every ROS figure is a median over ``--pairs`` interleaved (baseline,
     graph) pairs: the VM's speed drifts within minutes.
+lockstep_hypervisor_steal, realtime_hypervisor_steal
+    share of the CPU time the hypervisor took during the lockstep and the
+    realtime pairs (/proc/stat): high values void the figures; low ones do not
+    prove a quiet host (slow phases here showed none).
 recorder_msgs_per_s, bridge_frames_per_s, bridge_round_trip_us_p99
     the recorder node and the myRIO bridge (when those modules are present).
 """
@@ -243,8 +247,9 @@ def bench_ros(pairs: int = 5, rt_priority: int = DEFAULT_PRIORITY, idle_poll: bo
     from dar_control.realtime import CpusAwake
 
     from . import ros_bench
-    from .session import device_priority
+    from .session import cpu_times, device_priority, steal_fraction
 
+    before = cpu_times()
     ring, lock, cpu = [], [], []
     for _ in range(pairs):
         ring.append(ros_bench.bare_ring_steps_per_s(steps=3000)["steps_per_s"])
@@ -253,7 +258,9 @@ def bench_ros(pairs: int = 5, rt_priority: int = DEFAULT_PRIORITY, idle_poll: bo
         cpu.append(res.get("lockstep_cpu_us_per_step"))
     out = {"bare_ring_steps_per_s": _median(ring), "lockstep_steps_per_s": _median(lock),
            "lockstep_cpu_us_per_step": _median(cpu),
-           "lockstep_to_ring_ratio": _median([b / a if a and b else None for a, b in zip(ring, lock)])}
+           "lockstep_to_ring_ratio": _median([b / a if a and b else None for a, b in zip(ring, lock)]),
+           "lockstep_hypervisor_steal": steal_fraction(before, cpu_times())}
+    before = cpu_times()
     for hz, tag in ((500.0, "500hz"), (1000.0, "1khz")):
         bare, graph = [], []
         for _ in range(pairs):
@@ -266,6 +273,7 @@ def bench_ros(pairs: int = 5, rt_priority: int = DEFAULT_PRIORITY, idle_poll: bo
         out[f"realtime_on_time_fraction_{tag}"] = _median(graph)
         out[f"realtime_on_time_gap_pp_{tag}"] = _median([100.0 * (a - b) if a is not None and b is not None else None
                                                         for a, b in zip(bare, graph)])
+    out["realtime_hypervisor_steal"] = steal_fraction(before, cpu_times())
     out["ros_pairs"] = pairs
     out["realtime_rt_priority"] = rt_priority
     out["realtime_idle_poll"] = idle_poll

@@ -1,6 +1,8 @@
-"""Scheduling of a control-loop process (Linux): real-time priority and
-single-threaded BLAS. No ROS imports; the nodes call these through
-:func:`dar_control.nodes.common.run_node`, the myRIO emulator directly.
+"""Scheduling of a control-loop process (Linux): real-time priority,
+single-threaded BLAS, and CPUs kept from halting while a timing is measured
+(:class:`CpusAwake`, used by ``dar-bench``). No ROS imports; the nodes call
+these through :func:`dar_control.nodes.common.run_node`, the myRIO emulator
+directly.
 
 Why real-time priority. A 1 kHz loop spread over processes (device, bridge,
 controller, fault injector) waits on the run queue at every hop when the

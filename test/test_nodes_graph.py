@@ -24,6 +24,10 @@ NAMES = ("q1", "q2", "q3", "q4")
 DEEP_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE, history=HistoryPolicy.KEEP_LAST)
 Q0 = np.array([0.0, 5 * math.pi / 6, math.pi, -5 * math.pi / 6])
 Z = np.zeros(4)
+#: above this hypervisor steal a realtime run gives no verdict: the emulated rig
+#: met 0.1 deg in every run at 0-9 %, and fell to 443 commands/s and 0.16 deg
+#: off at 17 % (a CI run, 2026-12-12 20:15)
+MAX_STEAL = 0.10
 
 
 def start(ros_env, name, **params):
@@ -291,7 +295,7 @@ def test_realtime_session_tracks_phase_one(ros_env, tmp_path):
                        env=env, capture_output=True, text=True, timeout=300)
     steal = steal_fraction(before, cpu_times())
     assert p.returncode == 0, p.stdout + p.stderr
-    if steal > 0.10:
+    if steal > MAX_STEAL:
         pytest.skip(f"the hypervisor took {steal:.0%} of the CPU during the run: no realtime verdict")
     freeze = plant_freeze_s(tmp_path / "bag")
     if freeze > 0.1:
@@ -381,7 +385,7 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
     at normal priority 0 of 3 runs here met it and 2 diverged
     (docs/hardware_bringup.md §4a). This 2-vCPU VM still stalls now and then:
     up to three runs, the first that meets it passes; a run with > 0.1 s
-    between recorded states or > 25 % steal gives no verdict."""
+    between recorded states or more than MAX_STEAL steal gives no verdict."""
     import json
     import shutil
     import subprocess
@@ -407,7 +411,7 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
         if "not permitted" in "".join(f.read_text(errors="replace") for f in (tmp_path / ".rig.logs").glob("*.log")):
             pytest.skip("SCHED_FIFO is not permitted here: the emulated rig runs at normal priority")
         freeze = plant_freeze_s(bag)
-        if m["hypervisor_steal"] > 0.25 or freeze > 0.1:
+        if m["hypervisor_steal"] > MAX_STEAL or freeze > 0.1:
             tries.append(f"no verdict: steal {m['hypervisor_steal']:.0%}, longest state gap {freeze * 1e3:.0f} ms")
             continue
         off = max(float(np.abs(np.array(m["phases"][ph]["steady_state_error_deg"])

@@ -24,7 +24,7 @@ from dar_control.params import RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import PaperTrajectory, PathParams
 
-from .common import STATE_QOS, MessageRejected, RejectCounter, loop_qos, run_node
+from .common import STATE_QOS, RejectCounter, loop_qos, run_node
 from .params import ParamSpec, declare_parameters
 from .shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, JointStateMessage, RawClockReader, realtime_priority,
                      scenario_data)
@@ -75,10 +75,8 @@ class PlannerNode(Node):
         self.pub.publish(self.msg.serialized(stamp_ns, q, qd, qdd))   # effort = q̈_d [rad/s²]
 
     def on_clock(self, raw: bytes) -> None:
-        try:
-            ns = self.read_clock(raw)
-        except MessageRejected as err:
-            self.rejects.reject(err.reason, err.detail)
+        ns = self.rejects.call(self.read_clock, raw)
+        if ns is None:
             return
         if self.last_ns is None or ns <= self.last_ns:    # start (or /clock repeated at t = 0)
             self.publish_at(ns, ns * 1e-9)

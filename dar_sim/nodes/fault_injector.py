@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import DarError
-from dar_control.nodes.common import STATE_QOS, MessageRejected, RejectCounter, loop_qos, run_node
+from dar_control.nodes.common import STATE_QOS, RejectCounter, loop_qos, run_node
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.nodes.shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, ArrayMessage, RawArrayReader,
                                       RawJointStateReader, realtime_priority, scenario_data)
@@ -86,10 +86,8 @@ class FaultInjectorNode(Node):
             self.get_logger().info(f"faults {'enabled' if self.injector.enabled else 'disabled'}")
 
     def on_state(self, raw: bytes) -> None:
-        try:
-            s = self.read_state(raw)
-        except MessageRejected as err:
-            self.rejects.reject(err.reason, err.detail)
+        s = self.rejects.call(self.read_state, raw)
+        if s is None:
             return
         if s.stamp_ns == self.last_state_ns:
             return                           # a repeat (lockstep start handshake)
@@ -102,10 +100,8 @@ class FaultInjectorNode(Node):
         self.pair()
 
     def on_command(self, raw: bytes) -> None:
-        try:
-            tau = self.read_command(raw)
-        except MessageRejected as err:
-            self.rejects.reject(err.reason, err.detail)
+        tau = self.rejects.call(self.read_command, raw)
+        if tau is None:
             return
         self.commands.append(tau)
         self.pair()

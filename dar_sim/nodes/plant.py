@@ -19,7 +19,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.common import MessageRejected, RejectCounter, loop_qos, request_stop, run_node
+from dar_control.nodes.common import RejectCounter, loop_qos, request_stop, run_node
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.nodes.shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, Freshness, JointStateMessage, RawArrayReader,
                                       realtime_priority)
@@ -102,10 +102,8 @@ class PlantNode(Node):
             self.start_timer.cancel()
 
     def on_effort(self, raw: bytes) -> None:
-        try:
-            tau = self.read_effort(raw)
-        except MessageRejected as err:
-            self.rejects.reject(err.reason, err.detail)
+        tau = self.rejects.call(self.read_effort, raw)
+        if tau is None:
             return
         self.cmd_fresh.mark()
         self.tau = tau

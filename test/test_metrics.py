@@ -490,3 +490,94 @@ def test_paper_constant_matches_tables_yaml():
 def test_analysis_imports_without_rclpy():
     code = "import sys; sys.modules['rclpy'] = None; import dar_control.analysis.table, dar_control.analysis"
     subprocess.run([sys.executable, "-c", code], check=True, cwd=Path(__file__).resolve().parents[1])
+
+
+# ------------------------------------------------- windowed figures (windowed.py)
+from dar_control.analysis.windowed import (error_settling_time, interval_max_abs,  # noqa: E402
+                                           interval_peak_to_peak, interval_rms, residual_peak_to_peak,
+                                           tail_max_abs, window_max_abs, window_peak_to_peak, window_rms)
+
+
+def test_decaying_oscillation_max_in_last_second():
+    """e = A e^{-σt} cos 2πt on [0, T], T integer: |e| <= A e^{-σt} and e(T-1) = A e^{-σ(T-1)},
+    so max |e| over [T-1, T] is exactly A e^{-σ(T-1)} (at the window's left end)."""
+    A, sig, T = math.radians(0.43), 0.45, 10.0
+    t = np.arange(0.0, T + 5e-4, 1e-3)
+    e = A * np.exp(-sig * t) * np.cos(2 * math.pi * t)
+    assert interval_max_abs(t, e, T - 1, T) == pytest.approx(A * math.exp(-sig * (T - 1)), rel=1e-9)
+    # over [T-2, T]: max e at T-2; min e where tan 2πt = -σ/2π, just before T-1.5
+    ts = T - 1.5 - math.atan(sig / (2 * math.pi)) / (2 * math.pi)
+    expect = A * math.exp(-sig * (T - 2)) - A * math.exp(-sig * ts) * math.cos(2 * math.pi * ts)
+    assert interval_peak_to_peak(t, e, T - 2, T) == pytest.approx(expect, rel=1e-5)   # 1 ms sampling of the trough
+
+
+def test_offset_oscillation_max_rms_peak_to_peak():
+    """e = c + A sin 2πf t over whole periods: max |e| = |c| + A, RMS = sqrt(c² + A²/2),
+    peak-to-peak = 2A whatever the offset."""
+    c, A, f = -0.002, 0.003, 2.0
+    t = np.linspace(0.0, 3.0, 30001)
+    e = c + A * np.sin(2 * math.pi * f * t)
+    assert interval_max_abs(t, e, 1.0, 2.0) == pytest.approx(abs(c) + A, rel=1e-8)
+    assert interval_rms(t, e, 1.0, 2.0) == pytest.approx(math.sqrt(c * c + A * A / 2), rel=1e-7)
+    assert interval_peak_to_peak(t, e, 1.0, 3.0) == pytest.approx(2 * A, rel=1e-8)
+    assert interval_peak_to_peak(t, np.full_like(t, c), 0.0, 3.0) == 0.0
+
+
+def test_window_ends_are_interpolated_and_clipped():
+    t = np.array([0.0, 1.0, 2.0, 3.0])
+    e = np.array([0.0, 1.0, -1.0, 0.0])
+    # [0.25, 0.75] holds no sample: the interpolant is 0.25..0.75 there
+    assert interval_max_abs(t, e, 0.25, 0.75) == pytest.approx(0.75)
+    assert interval_peak_to_peak(t, e, 0.25, 0.75) == pytest.approx(0.5)
+    assert interval_peak_to_peak(t, e, 0.5, 2.5) == pytest.approx(2.0)
+    assert interval_max_abs(t, e, 2.5, 9.0) == pytest.approx(0.5)       # clipped to the data's end
+    assert interval_rms(t, e, 1.5, 1.5) == 0.0                           # a point: |e| there
+    assert interval_rms([0.0, 2.0], [3.0, 3.0], 0.5, 1.5) == pytest.approx(3.0)
+    with pytest.raises(DomainError, match="misses the data"):
+        interval_max_abs(t, e, 4.0, 5.0)
+    with pytest.raises(DomainError, match="before t0"):
+        interval_max_abs(t, e, 2.0, 1.0)
+    with pytest.raises(DimensionError):
+        interval_max_abs(t, e[:3], 0.0, 1.0)
+
+
+def test_error_settling_decay_never_and_dwell():
+    tm, E0, tau, band = 2.0, math.radians(0.5), 0.3, math.radians(0.05)
+    t = np.arange(0.0, 8.0, 1e-3)
+    e = np.where(t < tm, E0, E0 * np.exp(-(t - tm) / tau))
+    # |e| = band when E0 e^{-s/τ} = band
+    assert error_settling_time(t, e, tm, band) == pytest.approx(tau * math.log(E0 / band), rel=1e-5)
+    assert error_settling_time(t, -e, tm, band) == pytest.approx(tau * math.log(E0 / band), rel=1e-5)
+    assert error_settling_time(t, 0.5 * band * np.ones_like(t), tm, band) == 0.0
+    # a ring of 0.1 deg, 4.4 s period: never settles in a 0.05 deg band
+    ring = math.radians(0.1) * np.sin(2 * math.pi * t / 4.4)
+    assert error_settling_time(t, ring, tm, band) is None
+    # the same ring crossing zero 0.05 s before the end: in the band for < dwell -> still None;
+    # only with dwell = 0 does it read as "settled" at the last entry into the band
+    tz = t[-1] - 0.05
+    ring = math.radians(0.1) * np.sin(2 * math.pi * (t - tz) / 4.4)
+    assert error_settling_time(t, ring, tm, band) is None
+    s_in = tz - 4.4 / (2 * math.pi) * math.asin(0.5) - tm
+    assert error_settling_time(t, ring, tm, band, dwell=0.0) == pytest.approx(s_in, abs=1e-6)
+    # a window shorter than the dwell cannot tell
+    assert error_settling_time(t, e, 7.8, band) is None
+    with pytest.raises(DomainError, match="band"):
+        error_settling_time(t, e, tm, 0.0)
+
+
+def test_window_wrappers_per_joint():
+    t = np.linspace(0.0, 4.0, 4001)
+    amp = np.array([1.0, 2.0, 3.0, 4.0]) * 1e-3
+    e = np.sin(2 * math.pi * t)[:, None] * amp
+    z = np.zeros((t.size, 4))
+    run = RunData.from_arrays(t=t, q=e, q_ref=z, torque_cmd=z)
+    np.testing.assert_allclose(window_max_abs(run, 3.0, 4.0), amp, rtol=1e-6)
+    np.testing.assert_allclose(tail_max_abs(run), amp, rtol=1e-6)
+    np.testing.assert_allclose(window_rms(run, 2.0, 4.0), amp / math.sqrt(2), rtol=1e-6)
+    np.testing.assert_allclose(residual_peak_to_peak(run), 2 * amp, rtol=1e-6)
+    np.testing.assert_allclose(residual_peak_to_peak(run, last_s=0.25), amp, rtol=1e-6)   # [3.75, 4]: -A..0
+    np.testing.assert_allclose(window_peak_to_peak(run, 0.0, 1.0, x=3 * e), 6 * amp, rtol=1e-6)
+    with pytest.raises(DimensionError, match="x has the wrong shape"):
+        window_max_abs(run, 0.0, 1.0, x=e[:10])
+    with pytest.raises(DomainError, match="last_s"):
+        residual_peak_to_peak(run, last_s=0.0)

@@ -6,10 +6,13 @@ the analysis tool (STYLE §1).
 from .metrics import (StepMetrics, fault_deviation, iae, itae, max_abs, peak_abs,
                       recovery_band, recovery_time, rms, run_metrics, step_metrics,
                       total_variation)
+from .windowed import (error_settling_time, residual_peak_to_peak, tail_max_abs, tail_rms,
+                       window_max_abs, window_peak_to_peak, window_rms)
 from .run import JOINT_NAMES, RunData, Segment
 
 __all__ = [
     "JOINT_NAMES", "RunData", "Segment", "StepMetrics", "fault_deviation", "iae", "itae",
     "max_abs", "peak_abs", "recovery_band", "recovery_time", "rms", "run_metrics",
-    "step_metrics", "total_variation",
+    "step_metrics", "total_variation", "error_settling_time", "residual_peak_to_peak", "tail_max_abs",
+    "tail_rms", "window_max_abs", "window_peak_to_peak", "window_rms",
 ]

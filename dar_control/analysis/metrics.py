@@ -21,6 +21,12 @@ import numpy as np
 from .. import validate as v
 from ..errors import DimensionError, DomainError
 from .run import RunData
+# The windowed figures (steady error, residual oscillation, settling of e) live in
+# windowed.py; re-exported so that callers find every metric here.
+from .windowed import (ERROR_BAND, RESIDUAL_WINDOW_S, SETTLE_DWELL_S, STEADY_WINDOW_S,  # noqa: F401
+                       error_settling_time, interval_max_abs, interval_peak_to_peak, interval_rms,
+                       residual_peak_to_peak, tail_max_abs, tail_rms, window_max_abs,
+                       window_peak_to_peak, window_rms)
 
 #: Default absolute floor of the settling band [rad] (0.1 deg, about one
 #: count of the rig's 4096-count encoders, 0.088 deg).

@@ -43,7 +43,7 @@ import yaml
 
 from dar_control.errors import BagError, ConfigError
 from dar_control.recording import layout, mcap_files, msgdefs, read_messages
-from dar_control.recording.bag import Scan
+from dar_control.recording.channels import file_channels
 
 _NS = 1_000_000_000
 PREFETCH = 200_000          # messages read ahead (and the largest bag cached for --loop)
@@ -92,19 +92,13 @@ def check_options(o: PlayOptions) -> PlayOptions:
 
 
 def bag_topics(path: str | os.PathLike[str]) -> dict[str, TopicInfo]:
-    """Topics of a bag from the channel records before its first chunk (how
-    :class:`~dar_control.recording.BagWriter` writes them), else from the chunks."""
+    """Topics of a bag: every channel of every file, wherever its record stands
+    (:func:`~dar_control.recording.channels.file_channels`)."""
     out: dict[str, TopicInfo] = {}
     for file in mcap_files(path):
-        scan = Scan(file)
-        for rec in scan.records():
-            if type(rec).__name__ == "Chunk" and scan.channels:
-                break
-        if not scan.channels:                      # channels inside chunks (other writers)
-            for _ in scan.batches():
-                pass
-        for ch in scan.channels.values():
-            schema = scan.schemas.get(ch.schema_id)
+        found = file_channels(file)
+        for ch in found.channels.values():
+            schema = found.schema_of(ch)
             try:
                 profiles = yaml.safe_load(ch.metadata.get("offered_qos_profiles", "") or "[]") or []
             except yaml.YAMLError:

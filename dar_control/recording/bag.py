@@ -59,6 +59,7 @@ from mcap.stream_reader import StreamReader
 
 from dar_control.errors import BagError, DomainError
 from dar_control.recording import msgdefs
+from dar_control.recording.channels import FileChannels, summary_channels
 
 CONFIG_RECORD = "dar_aifo.config"
 CUSTOM_DATA_PREFIX = "dar_aifo.config."
@@ -793,18 +794,21 @@ class Scan:
     ``chunks()`` yields ``(data, index)`` per chunk in file order: the
     decompressed, CRC-checked records and the chunk's message indexes
     ``{channel id: pairs bytes}``; ``batches()`` yields the messages of each
-    chunk as ``(channel id, log time, publish time, data)``.  Meanwhile
-    ``schemas``, ``channels`` and ``metadata`` fill as their records are met
-    (always before the messages that use them).  Afterwards ``complete`` says
+    chunk as ``(channel id, log time, publish time, data)``.  ``schemas`` and
+    ``channels`` start as ``known`` (default: the file's summary section, see
+    :mod:`.channels`) and, like ``metadata``, fill as their records are met
+    in the data section, between or inside chunks.  Afterwards ``complete`` says
     whether the footer was read, ``good_bytes`` where the last intact record
     ended, ``error`` why reading stopped early, ``corrupt_chunks`` how many
     chunks failed their CRC or decompression.
     """
 
-    def __init__(self, path: str | os.PathLike[str]) -> None:
+    def __init__(self, path: str | os.PathLike[str], known: FileChannels | None = None) -> None:
         self.path = Path(path)
-        self.schemas: dict[int, Schema] = {}
-        self.channels: dict[int, Channel] = {}
+        if known is None:
+            known = summary_channels(self.path)
+        self.schemas: dict[int, Schema] = dict(known.schemas) if known else {}
+        self.channels: dict[int, Channel] = dict(known.channels) if known else {}
         self.metadata: list[Metadata] = []
         self.complete = False
         self.good_bytes = 0
@@ -886,6 +890,21 @@ class Scan:
             self.error = f"corrupt chunk: {exc}"
             return None
         return data
+
+    def register_in(self, data: bytes) -> None:
+        """Register the schema and channel records of one chunk's ``data``, skipping its messages."""
+        pos, end, unpack_rec = 0, len(data), _REC.unpack_from
+        try:
+            while pos < end:
+                opcode, length = unpack_rec(data, pos)
+                if opcode in (3, 4):
+                    rec = (Schema if opcode == 3 else Channel).read(
+                        ReadDataStream(BytesIO(data[pos + 9:pos + 9 + length])))
+                    (self.schemas if opcode == 3 else self.channels)[rec.id] = rec
+                pos += 9 + length
+        except (struct.error, McapError, UnicodeDecodeError):
+            self.corrupt_chunks += 1
+            self.error = "corrupt chunk: records overrun the chunk"
 
     def messages_in(self, data: bytes) -> list[tuple[int, int, int, memoryview]]:
         """Messages of one chunk by a plain loop; schema/channel records inside chunks are registered."""
@@ -1006,8 +1025,10 @@ def read_messages(path: str | os.PathLike[str], topics: Iterable[str] | None = N
                 info = cache.get(cid, False)
                 if info is False:
                     ch = scan.channels.get(cid)
-                    schema = scan.schemas.get(ch.schema_id) if ch else None
-                    info = None if ch is None or (wanted is not None and ch.topic not in wanted) else (
+                    if ch is None:               # no channel record (yet): not cached, one may follow
+                        continue
+                    schema = scan.schemas.get(ch.schema_id)
+                    info = None if wanted is not None and ch.topic not in wanted else (
                         ch.topic, schema.name if schema else "", None if raw else decoder.store_for(schema))
                     cache[cid] = info
                 if info is None:

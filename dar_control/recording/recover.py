@@ -2,7 +2,8 @@
 
 Such an MCAP file has no summary and no footer, so every indexed reader
 (rosbags, mcap, rosbag2) sees no messages.  :func:`recover_bag` scans it
-linearly with mcap's StreamReader (see :class:`..bag.Scan`), stops quietly at
+linearly with mcap's StreamReader (see :class:`..bag.Scan`; channels from the
+summary when there is one, else as their records come), stops quietly at
 the torn tail, and rewrites every complete message, with the original topics,
 schemas, QoS, type hashes, configuration and other metadata records, into a
 new valid bag directory.  Only the chunk that was open at the crash is lost.
@@ -84,7 +85,7 @@ def recover_bag(src: str | os.PathLike[str], dst: str | os.PathLike[str], *, ove
                     ch = scan.channels.get(cid)
                     schema = scan.schemas.get(ch.schema_id) if ch else None
                     if ch is None or schema is None:
-                        added[cid] = None
+                        return None              # not cached: its record may come later in the file
                     else:
                         if ch.topic not in counts:
                             writer.add_topic(ch.topic, schema.name, _qos(ch.metadata),

@@ -25,7 +25,7 @@ from .run import RunData
 # windowed.py; re-exported so that callers find every metric here.
 from .windowed import (ERROR_BAND, RESIDUAL_WINDOW_S, SETTLE_DWELL_S, STEADY_WINDOW_S,  # noqa: F401
                        error_settling_time, interval_max_abs, interval_peak_to_peak, interval_rms,
-                       residual_peak_to_peak, tail_max_abs, tail_rms, window_max_abs,
+                       phase_end_figures, residual_peak_to_peak, tail_max_abs, tail_rms, window_max_abs,
                        window_peak_to_peak, window_rms)
 
 #: Default absolute floor of the settling band [rad] (0.1 deg, about one
@@ -36,7 +36,13 @@ RECOVERY_FLOOR = math.radians(0.01)
 
 PHASE_KEYS = ("settling_time_s", "overshoot_deg", "overshoot_pct", "peak_time_s",
               "steady_state_error_deg", "rms_error_deg", "max_error_deg",
-              "iae_deg_s", "itae_deg_s2", "rise_time_s", "move_deg", "band_deg")
+              "iae_deg_s", "itae_deg_s2", "rise_time_s", "move_deg", "band_deg",
+              # added with issue 12 (docs/metrics.md): figures of the settled error
+              "steady_max_error_deg", "steady_rms_error_deg", "residual_p2p_deg",
+              "settling_time_e_s", "error_settled",
+              "settling_time_q_s", "settling_time_ref_s", "settling_lag_s")
+#: Per-phase scalars beside the per-joint lists.
+PHASE_SCALARS = ("window_s", "steady_window_s", "residual_window_s", "settle_from_s")
 SCHEMA = "dar_aifo.run_metrics/1"
 
 
@@ -292,7 +298,7 @@ def _phase(run: RunData, name: str, tail_name: str, opts: dict, warn: list) -> d
     """Metrics of one phase over [phase.start, tail.end]; see run_metrics."""
     nj = len(run.joint_names)
     out: dict = {k: [None] * nj for k in PHASE_KEYS}
-    out["window_s"] = None
+    out.update(dict.fromkeys(PHASE_SCALARS))
     seg, tail = run.segment(name), run.segment(tail_name)
     t_first, t_last = float(run.t[0]), float(run.t[-1])
     # A grid like arange(0, T, dt) stops one step short of T: not a truncation.
@@ -313,6 +319,7 @@ def _phase(run: RunData, name: str, tail_name: str, opts: dict, warn: list) -> d
     if w_end > t_last + tol:
         warn.append(f"data ends at {t_last:g} s, before the end of the {name} window ({w_end:g} s); "
                     f"{name} metrics over the partial window")
+    w_nominal = w_end if w_end <= t_last + tol else t_last   # end-anchored windows: [w - 1 s, w]
     w_end = min(w_end, t_last)
     sel = (run.t >= w_start) & (run.t <= w_end)
     if np.count_nonzero(sel) < 2:
@@ -345,12 +352,52 @@ def _phase(run: RunData, name: str, tail_name: str, opts: dict, warn: list) -> d
         out["rise_time_s"][j] = _f(m.rise_time)
         out["move_deg"][j] = _deg(yf - y0)
         out["band_deg"][j] = _deg(m.band)
+        # the reference's own settling, same band: T_s(q) - T_s(q_d) is what the loop adds
+        mr = step_metrics(t, ref, y0, yf, seg.t_start, band=opts["band"],
+                          band_floor=math.radians(opts["band_floor_deg"]))
+        out["settling_time_q_s"][j] = out["settling_time_s"][j]
+        out["settling_time_ref_s"][j] = _f(mr.settling_time)
+        if m.settling_time is not None and mr.settling_time is not None:
+            out["settling_lag_s"][j] = _f(m.settling_time - mr.settling_time)
+    if final_known:
+        _settled_error(run, name, seg.t_end, w_nominal, tol, opts, warn, out)
     return out
+
+
+def _settled_error(run: RunData, name: str, move_end: float, w_end: float, tol: float, opts: dict,
+                   warn: list, out: dict) -> None:
+    """The windowed figures of one phase (windowed.phase_end_figures) into ``out``, in degrees."""
+    rest = w_end - move_end
+    if rest < tol:
+        warn.append(f"{name} window has no constant-reference rest after the move (ends {move_end:g} s); "
+                    f"{name} steady, residual and error-settling figures undefined")
+        return
+    f = phase_end_figures(run, move_end, w_end, steady_s=opts["steady_window_s"],
+                          residual_s=opts["residual_window_s"], band=math.radians(opts["error_band_deg"]),
+                          dwell=opts["settle_dwell_s"])
+    if f["shortened"]:
+        warn.append(f"{name}: the rest after the move is {rest:g} s, shorter than the steady window "
+                    f"({opts['steady_window_s']:g} s); steady figures over {rest:g} s")
+    t_last = float(run.t[-1])                       # the windows as evaluated (clipped to the data)
+    out["steady_window_s"] = [float(min(x, t_last)) for x in f["steady_window"]]
+    out["residual_window_s"] = [float(min(x, t_last)) for x in f["residual_window"]]
+    out["settle_from_s"] = float(move_end)
+    out["steady_max_error_deg"] = [_deg(x) for x in f["steady_max"]]
+    out["steady_rms_error_deg"] = [_deg(x) for x in f["steady_rms"]]
+    out["residual_p2p_deg"] = [_deg(x) for x in f["residual_p2p"]]
+    if rest < opts["settle_dwell_s"]:
+        warn.append(f"{name}: the rest after the move is {rest:g} s, shorter than the settling dwell "
+                    f"({opts['settle_dwell_s']:g} s); {name} error settling undefined")
+        return
+    out["settling_time_e_s"] = [_f(x) for x in f["settling_e"]]
+    out["error_settled"] = [x is not None for x in f["settling_e"]]
 
 
 def run_metrics(run: RunData, *, band: float = 0.02, band_floor_deg: float = 0.1,
                 ss_fraction: float = 0.1, recovery_factor: float = 2.0,
-                recovery_floor_deg: float = 0.01, pre_fault_window: float = 0.5) -> dict:
+                recovery_floor_deg: float = 0.01, pre_fault_window: float = 0.5,
+                steady_window: float = STEADY_WINDOW_S, residual_window: float = RESIDUAL_WINDOW_S,
+                error_band_deg: float = math.degrees(ERROR_BAND), settle_dwell: float = SETTLE_DWELL_S) -> dict:
     """The Table-V metrics of a run as a JSON-safe dict (degrees, s, N m).
 
     Phases: 'phase1' over [phase1.start, grasp.end] for the move
@@ -358,6 +405,13 @@ def run_metrics(run: RunData, *, band: float = 0.02, band_floor_deg: float = 0.1
     [phase2.start, hold.end] for q_ref(phase2.start) -> q_ref(phase2.end).
     Settling, rise and peak times count from the phase start; settling and
     overshoot are of q, steady-state error of q - q_ref (see step_metrics).
+    The figures of the settled error (steady max |e| and RMS over the last
+    ``steady_window`` s of the window, peak-to-peak of e over the last
+    ``residual_window`` s, both from the move's end at the earliest; the
+    settling of e from the move's end in an absolute band of
+    ``error_band_deg``, held ``settle_dwell`` s) and the reference's own
+    settling are described in docs/metrics.md; the whole run adds the
+    peak-to-peak of e over the last ``residual_window`` s of the data.
     Fault metrics use the first fault onset for every joint; torque metrics
     use ``torque_cmd`` over the whole run. A missing segment or data that
     stop early give None where a value cannot be computed and a line in
@@ -369,7 +423,11 @@ def run_metrics(run: RunData, *, band: float = 0.02, band_floor_deg: float = 0.1
             "ss_fraction": v.in_range("ss_fraction", ss_fraction, 0.0, 1.0, lo_open=True),
             "recovery_factor": v.positive("recovery_factor", recovery_factor),
             "recovery_floor_deg": v.positive("recovery_floor_deg", recovery_floor_deg),
-            "pre_fault_window_s": v.positive("pre_fault_window", pre_fault_window)}
+            "pre_fault_window_s": v.positive("pre_fault_window", pre_fault_window),
+            "steady_window_s": v.positive("steady_window", steady_window),
+            "residual_window_s": v.positive("residual_window", residual_window),
+            "error_band_deg": v.positive("error_band_deg", error_band_deg),
+            "settle_dwell_s": v.in_range("settle_dwell", settle_dwell, 0.0)}
     warn: list[str] = []
     nj = len(run.joint_names)
     t, e = run.t, run.e
@@ -402,6 +460,8 @@ def run_metrics(run: RunData, *, band: float = 0.02, band_floor_deg: float = 0.1
         "torque_total_variation": [_f(total_variation(u[:, j])) for j in range(nj)],
         "rms_error_deg": [_deg(rms(t, e[:, j])) for j in range(nj)],
         "max_error_deg": [_deg(max_abs(e[:, j])) for j in range(nj)],
+        "residual_p2p_deg": [_deg(x) for x in residual_peak_to_peak(run, opts["residual_window_s"])],
+        "residual_window_s": [max(float(t[-1]) - opts["residual_window_s"], float(t[0])), float(t[-1])],
         "duration_s": float(t[-1] - t[0]),
         "n_samples": int(t.size),
         "settings": opts,

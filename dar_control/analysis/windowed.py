@@ -180,6 +180,39 @@ def tail_rms(run: RunData, last_s: float = STEADY_WINDOW_S, x=None) -> np.ndarra
     return window_rms(run, *_last(run, last_s), x)
 
 
-__all__ = ["ERROR_BAND", "RESIDUAL_WINDOW_S", "SETTLE_DWELL_S", "STEADY_WINDOW_S", "error_settling_time",
+def end_windows(move_end: float, w_end: float, steady_s: float = STEADY_WINDOW_S,
+                residual_s: float = RESIDUAL_WINDOW_S) -> tuple[tuple[float, float], tuple[float, float], bool]:
+    """The steady and residual windows at the end of a phase window that ends
+    at ``w_end`` after a reference move that ends at ``move_end``:
+    [w_end - steady_s, w_end] and [w_end - residual_s, w_end], each starting
+    no earlier than ``move_end`` (a figure of the settled error, not of the
+    tracking during the move). Also whether the steady window had to be
+    shortened so (the constant-reference rest is shorter than steady_s)."""
+    steady_s = v.positive("steady_s", steady_s)
+    residual_s = v.positive("residual_s", residual_s)
+    if w_end <= move_end:
+        raise DomainError(f"window end {w_end:g} s is not after the move end {move_end:g} s")
+    s0, r0 = w_end - steady_s, w_end - residual_s
+    return (max(s0, move_end), w_end), (max(r0, move_end), w_end), s0 < move_end
+
+
+def phase_end_figures(run: RunData, move_end: float, w_end: float, *, steady_s: float = STEADY_WINDOW_S,
+                      residual_s: float = RESIDUAL_WINDOW_S, band: float = ERROR_BAND,
+                      dwell: float = SETTLE_DWELL_S) -> dict:
+    """Per joint, in rad / s: steady max |e| and RMS e over the steady window,
+    peak-to-peak of e over the residual window (:func:`end_windows`), and the
+    settling of e from ``move_end`` to ``w_end`` (:func:`error_settling_time`;
+    None = never settled). Keys: steady_max, steady_rms, residual_p2p,
+    settling_e, steady_window, residual_window, shortened."""
+    sw, rw, short = end_windows(move_end, w_end, steady_s, residual_s)
+    e = run.e
+    return {"steady_max": window_max_abs(run, *sw), "steady_rms": window_rms(run, *sw),
+            "residual_p2p": window_peak_to_peak(run, *rw),
+            "settling_e": [error_settling_time(run.t, e[:, j], move_end, band, t_end=w_end, dwell=dwell)
+                           for j in range(e.shape[1])],
+            "steady_window": sw, "residual_window": rw, "shortened": short}
+
+
+__all__ = ["end_windows", "phase_end_figures", "ERROR_BAND", "RESIDUAL_WINDOW_S", "SETTLE_DWELL_S", "STEADY_WINDOW_S", "error_settling_time",
            "interval", "interval_max_abs", "interval_peak_to_peak", "interval_rms", "residual_peak_to_peak",
            "tail_max_abs", "tail_rms", "window_max_abs", "window_peak_to_peak", "window_rms"]

@@ -12,8 +12,8 @@ from typing import Any
 
 import numpy as np
 
-from dar_control import __version__
-from dar_control.controllers import DEFAULT_CONTROLLER, AifoFtsmc, ControllerConfig
+from dar_control import __version__, registry
+from dar_control.controllers import DEFAULT_CONTROLLER, ORACLE_CONTROLLERS, AifoFtsmc, ControllerConfig
 from dar_control.errors import ConfigError
 from dar_control.model import DualArmModel
 from dar_control.params import RobotParams, deep_update, load_yaml
@@ -46,7 +46,7 @@ class Scenario:
     data: dict
     robot: RobotParams                    # the controller's nominal robot
     trajectory: PaperTrajectory
-    controller_config: ControllerConfig
+    controller_config: ControllerConfig   # or a baseline's config (dar_control.registry)
     plant_config: PlantConfig
     faults: tuple[Fault, ...]
     duration: float
@@ -60,7 +60,8 @@ class Scenario:
         return DualArmModel(self.robot)
 
     def make_controller(self) -> AifoFtsmc:
-        return AifoFtsmc(self.make_model(), self.controller_config)
+        """The controller of ``options.controller``: AifoFtsmc or a baseline with its tick interface."""
+        return registry.build(self.make_model(), self.controller_config)
 
     def make_plant(self) -> DualArmPlant:
         return DualArmPlant(self.plant_config)
@@ -122,7 +123,10 @@ def build_scenario(options: RunOptions | None = None) -> Scenario:
     path = PathParams.from_dict(data["trajectory"])
     trajectory = PaperTrajectory(robot, path)
     dt = float(data.get("sim", {}).get("dt", 1e-3))
-    cc = ControllerConfig.from_scenario(data, options.controller, alpha=options.alpha,
+    if options.controller in ORACLE_CONTROLLERS:     # simulation only: the offline loop hands it U
+        cc = ControllerConfig.from_scenario(data, options.controller, alpha=options.alpha, dt=dt)
+    else:
+        cc = registry.controller_config(options.controller, data, alpha=options.alpha,
                                         adaptation=options.adaptation, dt=dt)
     pc = PlantConfig.from_scenario(data, attach_time=lift_time(trajectory), dt=dt)
     faults = load_faults(options.faults, kappa=options.kappa, scenario=data)

@@ -54,7 +54,7 @@ baselines:
     width: 1.0                               # Gaussian width / centre spacing [-], > 0
     bias: true                               # a constant basis node
   itsmc:
-    # Scheme 1/2 at alpha = 1 through the AIFO-FTSMC tick: the gains are the scheme's
-    # Table III gains (gains.schemeN of the scenario) unless `gains:` overrides them here.
+    # Scheme N adaptive at alpha = 1 through the AIFO-FTSMC tick: the scheme's Table III gains
+    # (gains.schemeN of the scenario) unless `gains:` here overrides some of them, and the
+    # scenario's reading of eq. 54 (controller.adaptation, --adaptation). Not tuned: the paper's.
     scheme: 2                                # 1 or 2
-    adaptive: true                           # the counterpart of schemeN-adaptive (false: -robust)

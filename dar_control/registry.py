@@ -121,24 +121,21 @@ def controller_config(name: str, scenario: Mapping[str, Any], **overrides):
 
 def _itsmc(scenario, sec: Mapping[str, Any], ctl: Mapping[str, Any], dt: float, *, adaptation=None,
            integral_gain=None) -> ItsmcConfig:
+    """The adaptive counterpart of ``scheme{N}-adaptive`` at alpha = 1: the
+    scheme's gains (merged with ``baselines.itsmc.gains``), the same reading
+    of eq. 54 and integral gain as the AIFO controllers."""
     sec = dict(sec)
-    unknown = sorted(set(sec) - {"scheme", "adaptive", "gains"})
+    unknown = sorted(set(sec) - {"scheme", "gains"})
     if unknown:
-        raise ConfigError(f"baselines.itsmc has unknown key(s) {unknown}; allowed ['adaptive', 'gains', 'scheme']")
+        raise ConfigError(f"baselines.itsmc has unknown key(s) {unknown}; allowed ['gains', 'scheme']")
     scheme = sec.get("scheme", 2)
-    if scheme not in (1, 2):
+    if scheme not in (1, 2) or isinstance(scheme, bool):
         raise ConfigError(f"baselines.itsmc.scheme = {scheme!r} is out of range; allowed 1 or 2")
-    adaptive = sec.get("adaptive", True)
-    if not isinstance(adaptive, bool):
-        raise ConfigError(f"baselines.itsmc.adaptive = {adaptive!r} must be true or false")
-    if not adaptive and adaptation not in (None, "none"):
-        raise ConfigError(f"itsmc is configured robust (baselines.itsmc.adaptive: false); adaptation = "
-                          f"{adaptation!r} does not apply")
     gains = deep_update(scenario["gains"][f"scheme{scheme}"], sec.get("gains") or {})
-    reading = (adaptation or ctl.get("adaptation", "derivative_integral")) if adaptive else "none"
-    if adaptive and reading == "none":
-        raise ConfigError("itsmc is configured adaptive; adaptation 'none' is its robust variant "
-                          "(baselines.itsmc.adaptive: false)")
+    reading = adaptation or ctl.get("adaptation", "derivative_integral")
+    if reading == "none":
+        raise ConfigError("itsmc is the adaptive counterpart (scheme N adaptive at alpha = 1); adaptation 'none' "
+                          "is not one of its readings")
     return ItsmcConfig(scheme=scheme, gains=Gains.from_dict(gains, f"gains.scheme{scheme} (itsmc)"),
                        adaptation=reading,
                        integral_gain=ctl.get("integral_gain", 1.0) if integral_gain is None else integral_gain,

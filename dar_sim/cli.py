@@ -13,7 +13,8 @@ import math
 import sys
 from pathlib import Path
 
-from dar_control.controllers import CONTROLLERS, DEFAULT_CONTROLLER
+from dar_control import registry
+from dar_control.controllers import DEFAULT_CONTROLLER
 from dar_control.errors import DarError
 from dar_control.realtime import DEFAULT_PRIORITY, MAX_PRIORITY
 from dar_control.adaptation import READINGS
@@ -37,8 +38,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY, metavar="N",
                    help="realtime sessions: SCHED_FIFO priority of the loop's processes, 0 = the normal "
                         f"scheduler, 1-{MAX_PRIORITY} (needs CAP_SYS_NICE or an rtprio limit; default: %(default)s)")
-    p.add_argument("--controller", choices=CONTROLLERS, default=DEFAULT_CONTROLLER,
-                   help="scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive (default: %(default)s)")
+    p.add_argument("--controller", choices=registry.controller_names(), default=DEFAULT_CONTROLLER,
+                   metavar="NAME", help="AIFO-FTSMC scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive, "
+                   "or a baseline (--list-controllers) (default: %(default)s)")
+    p.add_argument("--list-controllers", action="store_true", help="print every controller name, one line each, "
+                   "and exit")
     p.add_argument("--alpha", type=float, default=None, help="fractional order of the surface, (0, 1) (default: 0.95)")
     p.add_argument("--adaptation", choices=[r for r in READINGS if r != "none"], default=None,
                    help="reading of the adaptation law (54) (default: the scenario's, derivative_integral; "
@@ -69,6 +73,9 @@ def options_from_args(a: argparse.Namespace) -> RunOptions:
 
 def main(argv: list[str] | None = None) -> int:
     a = build_parser().parse_args(argv)
+    if a.list_controllers:
+        print(registry.listing())
+        return 0
     from dar_control.analysis.metrics import run_metrics
     from dar_control.analysis.table import format_text
 
@@ -111,7 +118,8 @@ def main(argv: list[str] | None = None) -> int:
     if a.mode != "offline":
         metrics.update(timing)
     cc = scn.controller_config
-    print(format_text(metrics, title=f"{cc.name}, alpha = {cc.alpha}, faults = {a.faults}, mode = {a.mode}"))
+    order = "" if cc.alpha is None else f", alpha = {cc.alpha}"
+    print(format_text(metrics, title=f"{cc.name}{order}, faults = {a.faults}, mode = {a.mode}"))
     print(f"\n{steps} steps, {scn.duration:.2f} s simulated in {wall:.2f} s wall"
           + (f" (real-time factor {metrics['real_time_factor']:.1f})" if metrics["real_time_factor"] else ""))
     if a.mode == "realtime":

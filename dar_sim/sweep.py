@@ -32,7 +32,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from dar_control.adaptation import READINGS
-from dar_control.controllers import CONTROLLERS
+from dar_control import registry
 from dar_control.errors import ConfigError, DarError
 
 from .scenario import RunOptions, build_scenario
@@ -84,7 +84,7 @@ def _int(text: str) -> int:
 #: sweepable RunOptions field -> converter of one value (validates it).
 PARAMS: dict[str, Callable[[str], Any]] = {
     "alpha": _float("alpha", 0.0, 1.0),
-    "controller": _choice("controller", CONTROLLERS),
+    "controller": _choice("controller", registry.controller_names()),
     "faults": _faults,
     "kappa": _float("kappa", None, None),
     "adaptation": _choice("adaptation", [r for r in READINGS if r != "none"]),

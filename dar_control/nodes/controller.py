@@ -1,4 +1,5 @@
-"""``controller`` node: AIFO-FTSMC (dar_control.controllers) on ROS topics.
+"""``controller`` node: AIFO-FTSMC (dar_control.controllers) or a baseline
+(dar_control.registry, parameter ``controller``) on ROS topics.
 
 Subscribes /dar/joint_states and /dar/reference, publishes
 /dar/effort_command and /dar/controller_state. A tick runs when a joint
@@ -21,7 +22,8 @@ from rclpy.node import Node
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.controllers import CONTROLLERS, DEFAULT_CONTROLLER, AifoFtsmc, ControllerConfig
+from dar_control import registry
+from dar_control.controllers import DEFAULT_CONTROLLER
 from dar_control.adaptation import READINGS
 from dar_control.model import DualArmModel
 from dar_control.params import N_JOINTS, RobotParams
@@ -35,8 +37,8 @@ from .shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, ArrayMessage, Freshness, 
 
 SPECS = SCENARIO_SPECS + (
     RT_PRIORITY_SPEC,
-    ParamSpec("controller", DEFAULT_CONTROLLER, "Scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive",
-              choices=CONTROLLERS, read_only=True),
+    ParamSpec("controller", DEFAULT_CONTROLLER, "AIFO-FTSMC scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or "
+              "adaptive, or a baseline (docs/controllers.md)", choices=registry.controller_names(), read_only=True),
     ParamSpec("alpha", 0.95, "Fractional order of the sliding surface [-]", range=(0.01, 0.99), read_only=True),
     ParamSpec("adaptation", "derivative_integral", "Reading of the adaptation law (54)",
               choices=[r for r in READINGS if r != "none"], read_only=True),
@@ -54,9 +56,10 @@ class ControllerNode(Node):
         self.p = declare_parameters(self, SPECS, apply=self._apply)
         self.rt_priority = realtime_priority(self.p)     # run_node raises the process to it
         data = scenario_data(self.p["params_file"])
-        cfg = ControllerConfig.from_scenario(data, self.p["controller"], alpha=self.p["alpha"],
-                                             adaptation=self.p["adaptation"], integral_gain=self.p["integral_gain"])
-        self.core = AifoFtsmc(DualArmModel(RobotParams.from_dict(data["robot"])), cfg)
+        name = self.p["controller"]      # alpha, adaptation, integral_gain go to the controllers that take them
+        cfg = registry.controller_config(name, data, **{k: self.p[k] for k in registry.options(name)
+                                                        if k in ("alpha", "adaptation", "integral_gain")})
+        self.core = registry.build(DualArmModel(RobotParams.from_dict(data["robot"])), cfg)
         self.core.warm_up()              # kernels loaded before the loop runs (realtime: no start stall)
         self._apply({"torque_limit": self.p["torque_limit"]})
         self.lockstep = self.p["mode"] == "lockstep"

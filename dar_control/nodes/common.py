@@ -104,6 +104,8 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 from dar_control.errors import ConfigError, DarError, DimensionError, DomainError
 from dar_control.realtime import limit_blas_threads, set_realtime_priority
 
+from .process import ORPHAN_SIGNAL, accept_stop_signals, die_with_parent, expected_parent
+
 JOINT_NAMES: tuple[str, ...] = ("q1", "q2", "q3", "q4")
 NAMESPACE = "/dar"
 TOPICS: dict[str, str] = {
@@ -130,6 +132,15 @@ LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,
 LATEST_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=1,
                         reliability=ReliabilityPolicy.RELIABLE,
                         durability=DurabilityPolicy.VOLATILE)
+#: Writers' depth in lockstep: the recorder is not part of the loop, so a
+#: writer must hold what the recorder has not yet acknowledged (1 s at 1 ms).
+LOCKSTEP_WRITER_DEPTH = 1000
+LOCKSTEP_WRITER_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_WRITER_DEPTH,
+                                 reliability=ReliabilityPolicy.RELIABLE,
+                                 durability=DurabilityPolicy.TRANSIENT_LOCAL)
+RECORDED_LOCKSTEP_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=LOCKSTEP_WRITER_DEPTH,
+                                   reliability=ReliabilityPolicy.RELIABLE,
+                                   durability=DurabilityPolicy.VOLATILE)
 
 
 def loop_qos(lockstep: bool, *, reader: bool = False) -> QoSProfile:
@@ -138,8 +149,14 @@ def loop_qos(lockstep: bool, *, reader: bool = False) -> QoSProfile:
     (a late joiner must not act on an old command) and :data:`LATEST_QOS` for
     readers (act on the newest sample, never on a queued one)."""
     if lockstep:
-        return LOCKSTEP_QOS
+        return LOCKSTEP_QOS if reader else LOCKSTEP_WRITER_QOS
     return LATEST_QOS if reader else STATE_QOS
+
+
+def recorded_qos(lockstep: bool) -> QoSProfile:
+    """QoS of a topic only the recorder reads (controller_state, fault): in
+    lockstep deep enough that a recorder falling behind the loop loses nothing."""
+    return RECORDED_LOCKSTEP_QOS if lockstep else STATE_QOS
 
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG = 0, 1, 2
 _INT32_MAX = 2**31 - 1
@@ -496,7 +513,7 @@ def spin_until_done(executor: Any, future: Future) -> None:
 
 # ------------------------------------------------------------------- run_node
 class _StopSignal:
-    """SIGINT/SIGTERM (and :func:`request_stop`) complete ``future``.
+    """SIGINT/SIGTERM/SIGHUP (and :func:`request_stop`) complete ``future``.
 
     rclpy's own handlers shut the context down, after which the on-exit
     safety message cannot be published ("publisher's context is invalid"), so
@@ -504,14 +521,26 @@ class _StopSignal:
     handler alone would run only when the main thread leaves the executor's C
     wait, so the C-level wakeup fd wakes a watcher thread that completes the
     future, which wakes the executor at once.
+
+    The handlers stay in place through the clean-up: a second (third...)
+    signal, e.g. ``ros2 launch`` passing on the Ctrl-C the terminal already
+    sent, is noted on stderr and ignored, so the safe stop, the last writes
+    and the exit code are not cut short (issue 13). SIGHUP, which the kernel
+    sends when the parent dies (process.die_with_parent), or any stop signal
+    once the parent is gone, also arms a deadline: the process ends
+    :data:`ORPHAN_DEADLINE_S` after it, cleaned up or not.
     """
 
-    def __init__(self, signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM)):
+    def __init__(self, signals: tuple[int, ...] = (signal.SIGINT, signal.SIGTERM, ORPHAN_SIGNAL),
+                 parent: int | None = None):
         self.future = Future()
         self.exit_code = EXIT_OK
         self.signum: int | None = None
+        self.orphaned = False
+        self.parent = expected_parent() if parent is None else parent
         self._lock = threading.Lock()
         self._stopping = False
+        self._noted: set[int] = set()
         self._signals = signals
         self._installed = threading.current_thread() is threading.main_thread()
         if not self._installed:
@@ -533,26 +562,60 @@ class _StopSignal:
                 return
             for b in data:
                 if b in self._signals:
-                    self.stop(EXIT_OK, b)
+                    self._on_signal(b)
 
-    def stop(self, exit_code: int = EXIT_OK, signum: int | None = None) -> None:
+    def _on_signal(self, signum: int) -> None:
+        if signum == ORPHAN_SIGNAL or os.getppid() != self.parent:
+            self._orphan()
+        if not self.stop(EXIT_OK, signum) and signum not in self._noted:
+            self._noted.add(signum)
+            _note(f"{signal.Signals(signum).name} during the clean-up: ignored, finishing it")
+
+    def _orphan(self) -> None:
+        if self.orphaned:
+            return
+        self.orphaned = True
+        _note(f"the parent process is gone: stopping, at most {ORPHAN_DEADLINE_S:g} s")
+        t = threading.Timer(ORPHAN_DEADLINE_S, os._exit, (EXIT_ERROR,))
+        t.daemon = True
+        t.start()
+
+    def stop(self, exit_code: int = EXIT_OK, signum: int | None = None) -> bool:
+        """Complete the future (True), or nothing if it already was (False)."""
         with self._lock:
             if self._stopping:
-                return
+                return False
             self._stopping, self.exit_code, self.signum = True, exit_code, signum
         self.future.set_result(signum or 0)
+        return True
 
     def restore(self) -> None:
-        """Back to the previous handlers: a second signal during on_exit is not swallowed."""
+        """After the clean-up: the previous handlers back, except that a default
+        one (KeyboardInterrupt, termination) becomes SIG_IGN: run_node is the
+        process's main, so a late signal must not put a traceback or a signal
+        exit code over the clean exit while the interpreter ends."""
         if not self._installed:
             return
         self._installed = False
         signal.set_wakeup_fd(self._old_fd)
         for s, h in self._old.items():
-            signal.signal(s, h)
+            signal.signal(s, signal.SIG_IGN if h in (signal.default_int_handler, signal.SIG_DFL) else h)
         self._wsock.close()
         self._thread.join(1.0)
         self._rsock.close()
+
+
+#: a node whose parent died ends this long after the signal at the latest [s]
+ORPHAN_DEADLINE_S = 1.5
+
+
+def _note(text: str) -> None:
+    """One line on stderr from any thread (no logging machinery: it may be mid-teardown)."""
+    prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "dar node"
+    try:
+        os.write(2, f"{prog}: {text}\n".encode())
+    except OSError:
+        pass
 
 
 _ACTIVE_STOP: _StopSignal | None = None
@@ -612,11 +675,16 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
 
     ``rclpy.init`` (without rclpy's signal handlers) → ``node_factory()`` (a
     node, or a list of nodes sharing one executor) → spin until SIGINT,
-    SIGTERM or :func:`request_stop` → ``node.on_exit()`` where defined (the
+    SIGTERM, SIGHUP (the parent died: process.die_with_parent, with a
+    deadline of :data:`ORPHAN_DEADLINE_S`) or :func:`request_stop` →
+    ``node.on_exit()`` where defined (the
     zero-torque action; the context is still valid, so it may publish) and,
     for every node, a bounded wait for its reliable publishers' acks (the last
     state of a finished run reaches the recorder) → destroy nodes →
-    ``rclpy.try_shutdown()``.
+    ``rclpy.try_shutdown()``. Signals during that clean-up are ignored
+    (:class:`_StopSignal`); stop signals held back by a dar-sim session
+    during start-up (process.child_setup) are delivered once the handlers
+    are in place.
 
     Exit codes: 0 after a signal or ``request_stop()``; 2 for a start-up error
     (bad ``args``/executor, or a DarError such as ConfigError or an rclpy
@@ -626,13 +694,18 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
     """
     global _ACTIVE_STOP
     prog = os.path.basename(sys.argv[0]) if sys.argv and sys.argv[0] else "dar node"
+    if not die_with_parent():            # SIGHUP when the parent dies; gone already: nothing to run for
+        print(f"{prog}: the parent process is gone; not starting", file=sys.stderr, flush=True)
+        return EXIT_OK
     try:
         kind = executor_kind(executor)
         rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
     except Exception as err:
+        accept_stop_signals()
         print(f"{prog}: start-up error: {_one_line(err)}", file=sys.stderr, flush=True)
         return EXIT_CONFIG
     stop = _ACTIVE_STOP = _StopSignal()
+    accept_stop_signals()                 # a Ctrl-C held back during start-up (dar-sim) arrives now
     nodes: list[Any] = []
     exe = None
     code = EXIT_OK
@@ -657,14 +730,16 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
         traceback.print_exc()
         code = EXIT_ERROR
     finally:
-        stop.restore()
+        # the signal handlers stay until the end: a second signal cannot cut this short
+        stop.stop()                       # later signals are noted and ignored
         _ACTIVE_STOP = None
+        flush_s = min(flush_timeout_s, 0.2) if stop.orphaned else flush_timeout_s
         for node in nodes:
             on_exit = getattr(node, "on_exit", None)
             try:
                 if callable(on_exit):
                     on_exit()
-                _flush_publishers(node, flush_timeout_s)
+                _flush_publishers(node, flush_s)
             except Exception:
                 traceback.print_exc()
                 code = code or EXIT_ERROR
@@ -673,4 +748,5 @@ def run_node(node_factory: Callable[[], Any], args: Sequence[str] | None = None,
         for node in nodes:
             node.destroy_node()
         rclpy.try_shutdown()
+        stop.restore()
     return code

@@ -8,10 +8,27 @@ state arrives; in lockstep it waits for the reference with the same stamp
 reference, moved to the state's stamp along its own derivatives
 (trajectory.shift_reference): a planner a few ms late or early would
 otherwise step the error by q̇_d times the lag at every hiccup (measured:
-0.12-0.3° steps of e3 that saturated the torque). Safety: torque saturated by the core; if the joint states or the
-reference are older than ``stale_timeout_s`` (steady clock) the node sends
-zero torque and says so; malformed messages are rejected and counted; the
-last command on exit is zero torque.
+0.12-0.3° steps of e3 that saturated the torque). Safety: torque saturated by the core; malformed
+messages are rejected and counted; the last command on exit is zero torque.
+
+Stalls (realtime, issue 13; docs/hardware_bringup.md "Stalls"):
+
+- joint states older than ``stale_timeout_s`` (steady clock): zero torque
+  (the watchdog), as the myRIO does without commands;
+- a stale reference with fresh joint states: the last point, moved on by
+  at most ``stale_timeout_s``, is held with q̇_d = q̈_d = 0 (logged once);
+- the gap is bridged explicitly, not by ticking the core through it: the
+  core sees the true (long) dt of the first state after a gap, and the
+  reference it follows is moved onto the measured state and back onto the
+  path over ``reentry_s`` (at least the gap's length, at most 2 s) by a
+  quintic (dar_control.reentry), whenever the reference source changes (hold
+  starts, hold ends) or the states resume after a gap longer than
+  ``stale_timeout_s`` (this node or the plant stopped). e = ė = 0 at the
+  re-entry, so nothing winds up (Û, the SOE memories and ∫ e see a
+  continuous error). Measured offline (300 ms of zero torque at t = 3 s):
+  resuming on the path gave 700-940° of error (the core reset: 40-160°); with
+  the nominal dt instead of the long one, 3-5 N·m torque steps; this way
+  ≤ 0.3° of controller error and ≤ 0.12 N·m per tick.
 """
 from __future__ import annotations
 
@@ -27,10 +44,11 @@ from dar_control.controllers import DEFAULT_CONTROLLER
 from dar_control.adaptation import READINGS
 from dar_control.model import DualArmModel
 from dar_control.params import N_JOINTS, RobotParams
+from dar_control.reentry import Reentry
 from dar_control.recording import layout as L
 from dar_control.trajectory import shift_reference
 
-from .common import STATE_QOS, MessageRejected, MonotonicStamp, Reason, RejectCounter, loop_qos, run_node
+from .common import MessageRejected, MonotonicStamp, Reason, RejectCounter, loop_qos, recorded_qos, run_node
 from .params import ParamSpec, declare_parameters
 from .shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, ArrayMessage, Freshness, RawJointStateReader, realtime_priority,
                      scenario_data)
@@ -45,9 +63,15 @@ SPECS = SCENARIO_SPECS + (
     ParamSpec("integral_gain", 1.0, "c of the derivative_integral reading [-]", range=(0.0, 50.0), read_only=True),
     ParamSpec("torque_limit", [5.0] * N_JOINTS, "Torque saturation per joint [N m]", range=(0.0, 50.0),
               length=N_JOINTS),
-    ParamSpec("stale_timeout_s", 0.05, "Inputs older than this (steady clock) give zero torque [s]",
-              range=(0.001, 60.0)),
+    ParamSpec("stale_timeout_s", 0.05, "Realtime: joint states older than this (steady clock) give zero torque, "
+              "a reference older than this is held [s]", range=(0.001, 60.0)),
+    ParamSpec("reentry_s", 0.5, "Realtime: shortest time to bring the reference from the measured state back "
+              "onto the path after a gap or a change between held and live reference [s]",
+              range=(0.05, 5.0), read_only=True),
 )
+
+#: a re-entry lasts the gap's length, within [reentry_s, this] [s]
+REENTRY_MAX_S = 2.0
 
 
 class ControllerNode(Node):
@@ -71,11 +95,13 @@ class ControllerNode(Node):
         self.pending = None                                   # lockstep: a state waiting for its reference
         self.last_stamp = None
         self.safe = False
+        self.reentry = Reentry(self.p["reentry_s"])
+        self.held, self.held_ns = None, 0                     # realtime: the point held while the reference is stale
         self.cmd_msg, self.state_msg = ArrayMessage(), ArrayMessage(L.CONTROLLER_FIELDS)
         self.state_rows = np.zeros((len(L.CONTROLLER_FIELDS), N_JOINTS))
         loop = loop_qos(self.lockstep)
         self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, loop)
-        self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, STATE_QOS)
+        self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, recorded_qos(self.lockstep))
         # serialized messages, read by fixed offsets (shared.RawJointStateReader)
         self.read_state = RawJointStateReader().read
         self.read_ref = RawJointStateReader(required=("position", "velocity", "effort")).read
@@ -135,17 +161,14 @@ class ControllerNode(Node):
 
     def tick(self, s) -> None:
         self.pending = None
+        gap_s = 0.0 if self.last_stamp is None else (s.stamp_ns - self.last_stamp) * 1e-9
         if self.lockstep:
             ref = self.refs[s.stamp_ns]
-        elif self.refs and self.ref_fresh.fresh:
-            stamp = next(reversed(self.refs))
-            ref = shift_reference(*self.refs[stamp], (s.stamp_ns - stamp) * 1e-9)
         else:
-            if self.last_stamp is not None:
-                self.go_safe("no fresh reference")
-            return
-        dt = 0.0 if self.last_stamp is None else (s.stamp_ns - self.last_stamp) * 1e-9
-        tau = self.core.step(s.position, s.velocity, ref[0], ref[1], ref[2], dt)
+            ref = self.realtime_reference(s, gap_s)
+            if ref is None:
+                return
+        tau = self.core.step(s.position, s.velocity, ref[0], ref[1], ref[2], gap_s)
         self.last_stamp = s.stamp_ns
         if self.safe:
             self.get_logger().info("inputs fresh again: control resumed")
@@ -156,13 +179,46 @@ class ControllerNode(Node):
             last.saturated, tau
         self.state_pub.publish(self.state_msg.serialized(rows))
 
+    def realtime_reference(self, s, gap_s: float):
+        """The point the core follows at state ``s``: the latest reference moved to
+        its stamp; held when stale; through a re-entry after a gap or a change of
+        source (module docstring). None before the first reference."""
+        if not self.refs:
+            if self.last_stamp is not None:
+                self.go_safe("no reference")
+            return None
+        stamp = next(reversed(self.refs))
+        timeout = self.ref_fresh.timeout_s
+        # a gap in the states: this node or the plant stopped, the torque was zero meanwhile
+        lost_s = gap_s if self.last_stamp is not None and (gap_s > timeout or self.safe) else 0.0
+        change = lost_s > 0.0
+        if self.ref_fresh.fresh:
+            ref = shift_reference(*self.refs[stamp], (s.stamp_ns - stamp) * 1e-9)
+            if self.held is not None:
+                held_s = (s.stamp_ns - self.held_ns) * 1e-9 + timeout
+                self.get_logger().info(f"reference fresh again after {held_s:.3f} s: back onto the path")
+                self.held, change, lost_s = None, True, max(lost_s, held_s)
+        else:
+            if self.held is None:
+                lag = min((s.stamp_ns - stamp) * 1e-9, timeout)
+                q_d = shift_reference(*self.refs[stamp], lag)[0]
+                self.held, self.held_ns = (q_d, np.zeros(N_JOINTS), np.zeros(N_JOINTS)), s.stamp_ns
+                self.get_logger().warning(f"reference stale ({min(self.ref_fresh.age_s(), 1e9):.3f} s old): "
+                                          "holding its last point")
+                change = True
+            ref = self.held
+        if change and self.last_stamp is not None:
+            self.reentry.duration_s = min(max(self.p["reentry_s"], lost_s), REENTRY_MAX_S)
+            self.reentry.start(s.stamp_ns, s.position, s.velocity, ref[0], ref[1])
+        return self.reentry.apply(s.stamp_ns, *ref)
+
     def watchdog(self) -> None:
         # Before the first tick nothing is stale: a controller that never started
         # commands nothing (the plant stays braked, the planner holds the start).
-        if self.last_stamp is None or (self.state_fresh.fresh and self.ref_fresh.fresh):
+        # A stale reference alone is held in tick(); only stale feedback zeroes the torque.
+        if self.last_stamp is None or self.state_fresh.fresh:
             return
-        what = "joint_states" if not self.state_fresh.fresh else "reference"
-        self.go_safe(f"{what} stale ({min(self.state_fresh.age_s(), 1e9):.3f} s old)")
+        self.go_safe(f"joint_states stale ({min(self.state_fresh.age_s(), 1e9):.3f} s old)")
 
     def go_safe(self, why: str) -> None:
         """Zero torque (the documented safe state) while an input is stale."""

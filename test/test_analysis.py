@@ -78,10 +78,13 @@ def test_tables_have_every_joint_phase_and_run(report):
             assert ("run", key, lab) in have
     assert all(len(r) == 3 + len(JOINTS) for r in rows[1:])
     paper = [r for r in rows if r[2].startswith("Table V")]
-    assert {(r[0], r[1]) for r in paper} >= {("phase1", "settling_time_s"), ("phase2", "overshoot_deg")}
+    assert {(r[0], r[1]) for r in paper} >= {("phase1", "settling_time_q_s"), ("phase2", "overshoot_deg"),
+                                             ("phase1", "steady_max_error_deg")}
     md = (report / "metrics.md").read_text()
-    for section in ("First phase", "Second phase", "Whole run", "IAE", "ITAE", "Settling time", "Recovery time"):
-        assert section in md
+    for section in ("First phase", "Second phase", "Whole run", "IAE", "ITAE", "Settling time of q",
+                    "Recovery time", "Steady max \\|e\\|, last 1 s", "Residual e p-p", "NOT COMPARABLE",
+                    "the old 'steady error'"):
+        assert section in md, section
     header = md.splitlines()[2]
     for lab in labels:
         for j in JOINTS:
@@ -89,8 +92,11 @@ def test_tables_have_every_joint_phase_and_run(report):
     # a number in the markdown is the JSON's, rounded
     doc = json.loads((report / "metrics.json").read_text())
     st = doc["runs"][0]["phases"]["phase1"]["settling_time_s"]
-    line = next(x for x in md.splitlines() if x.startswith("| Settling time"))
+    line = next(x for x in md.splitlines() if x.startswith("| Settling time of q"))
     assert line.split("|")[2:6] == [f" {v:.3f} " for v in st]
+    sm = doc["runs"][0]["phases"]["phase1"]["steady_max_error_deg"]
+    line = next(x for x in md.splitlines() if x.startswith("| Steady max"))
+    assert line.split("\\|")[-1].split("|")[1:5] == [f" {v:.3f} " for v in sm]
 
 
 def _colour_pixels(img: np.ndarray, rgb) -> int:

@@ -20,8 +20,9 @@ from dar_control.analysis import (RunData, fault_deviation, iae, itae, max_abs, 
                                   recovery_band, recovery_time, rms, run_metrics, step_metrics,
                                   total_variation)
 from dar_control.analysis.metrics import RECOVERY_FLOOR
-from dar_control.analysis.table import (PAPER_TABLE_V, PHASE_ROWS, format_comparison,
-                                        format_table, format_text, paper_metrics)
+from dar_control.analysis.table import (PAPER_PAIRS, PAPER_TABLE_V, PHASE_ROWS, RUN_ROWS,
+                                        format_comparison, format_table, format_text, paper_metrics,
+                                        row_label)
 from dar_control.errors import DimensionError, DomainError
 
 TABLES_YAML = Path("/work/shared/paper/tables.yaml")
@@ -331,7 +332,10 @@ def _quad_abs_e(j, a, b, weight=lambda s: 1.0, power=1):
 def test_run_metrics_synthetic(synthetic_run):
     m = run_metrics(synthetic_run)
     json.dumps(m, allow_nan=False)
-    assert m["warnings"] == [] and m["joints"] == ["q1", "q2", "q3", "q4"]
+    # the grasp (0.5 s) is shorter than the 1 s steady window: said, and the window shortened
+    assert m["warnings"] == ["phase1: the rest after the move is 0.5 s, shorter than the steady window (1 s); "
+                             "steady figures over 0.5 s"]
+    assert m["joints"] == ["q1", "q2", "q3", "q4"]
     p1, p2 = m["phases"]["phase1"], m["phases"]["phase2"]
     band_floor = math.radians(0.1)
     for j in range(4):
@@ -385,6 +389,29 @@ def test_run_metrics_synthetic(synthetic_run):
         expect = math.sqrt(_quad_abs_e(j, 0.0, 7.0, power=2) / 7.0)
         assert rel(math.radians(m["rms_error_deg"][j]), expect) < 1e-2
     assert m["fault_onsets_s"] == [4.0, 4.5]
+    # settled-error figures: phase 1 over [1.5, 2] (the grasp), phase 2 over [6, 7] / [5, 7]
+    # (the data end one sample short of 7 s, at t_end)
+    t_end = float(synthetic_run.t[-1])
+    assert p1["steady_window_s"] == [1.5, 2.0] and p1["residual_window_s"] == [1.5, 2.0]
+    assert p2["steady_window_s"] == [6.0, t_end] and p2["residual_window_s"] == [5.0, t_end]
+    assert p2["settle_from_s"] == 4.5
+    for j in range(4):
+        off = math.degrees(C4) if j == 3 else 0.0   # the residues e^{-15}, e^{-10 t} are < 1e-4 deg
+        for p in (p1, p2):
+            assert p["steady_max_error_deg"][j] == pytest.approx(off, abs=1e-4)
+            assert p["steady_rms_error_deg"][j] == pytest.approx(off, abs=1e-4)
+            assert p["residual_p2p_deg"][j] == pytest.approx(0.0, abs=1e-4)   # an offset is no oscillation
+        assert p2["settling_time_q_s"][j] == p2["settling_time_s"][j]
+        # a step (its first sample is still at the old value): inside within one sample
+        assert 0.0 < p2["settling_time_ref_s"][j] <= 1e-4
+        assert p2["settling_lag_s"][j] == pytest.approx(p2["settling_time_s"][j] - p2["settling_time_ref_s"][j])
+    # q3's fault (0.15 deg at 4.5 s, tau 0.05 s) leaves the 0.05 deg band after 0.05 ln 3 s
+    assert rel(p2["settling_time_e_s"][2], TAU_F * math.log(0.15 / 0.05)) < 1e-2
+    assert p2["settling_time_e_s"][0] == 0.0 and p2["error_settled"] == [True] * 4
+    # q4's constant 0.05 deg offset does not settle in a 0.04 deg band
+    tight = run_metrics(synthetic_run, error_band_deg=0.04)["phases"]["phase2"]
+    assert tight["settling_time_e_s"][3] is None and tight["error_settled"][3] is False
+    assert m["residual_p2p_deg"] == pytest.approx([0.0] * 4, abs=1e-4)
 
 
 def test_run_metrics_truncated(synthetic_run):
@@ -431,13 +458,25 @@ def test_table_formats_have_every_row(synthetic_run, fmt):
         assert len(rows) == 2 * len(PHASE_ROWS)
         assert {(r["phase"], r["metric"]) for r in rows} == {
             (p, k) for p in ("phase1", "phase2") for k, _, _ in PHASE_ROWS}
-        r = next(r for r in rows if r["phase"] == "phase2" and r["metric"] == "settling_time_s")
+        r = next(r for r in rows if r["phase"] == "phase2" and r["metric"] == "settling_time_q_s")
         assert float(r["q1"]) == m["phases"]["phase2"]["settling_time_s"][0]
+        r = next(r for r in rows if r["phase"] == "phase2" and r["metric"] == "steady_max_error_deg")
+        assert float(r["q4"]) == m["phases"]["phase2"]["steady_max_error_deg"][3]
     else:
         assert "First phase" in txt and "Second phase" in txt
         for _, label, _ in PHASE_ROWS:
-            assert txt.count(label) == 2
+            lab = row_label(label, m["settings"])
+            assert txt.count(lab.replace("|", "\\|") if fmt == "markdown" else lab) == 2, lab
         assert f"{m['phases']['phase1']['settling_time_s'][0]:.3f}" in txt
+        # the printed steady error is the max-based one; the old mean is not a row
+        assert "Steady max |e|, last 1 s" in txt.replace("\\|", "|") and "Steady error (°)" not in txt
+
+
+def test_row_labels_follow_the_settings(synthetic_run):
+    m = run_metrics(synthetic_run, steady_window=0.25, residual_window=1.5, error_band_deg=0.02)
+    txt = format_text(m)
+    assert "last 0.25 s" in txt and "last 1.5 s" in txt and "±0.02°" in txt
+    assert m["phases"]["phase2"]["steady_window_s"][0] == 6.75     # hold.end - 0.25 s
 
 
 @pytest.mark.parametrize("fmt", ["text", "markdown", "csv"])
@@ -449,9 +488,25 @@ def test_comparison_and_paper_rows(synthetic_run, fmt):
     assert "1.090" in txt or "1.09" in txt  # paper phase-1 settling of q3
     if fmt == "csv":
         rows = list(csv.DictReader(io.StringIO(txt)))
-        assert len(rows) == (2 * len(PHASE_ROWS) + 5) * 3
+        assert len(rows) == (2 * len(PHASE_ROWS) + len(RUN_ROWS)) * 3
+        paper = {(r["phase"], r["metric"]): r for r in rows if r["run"].startswith("Table V")}
+        assert float(paper[("phase2", "steady_max_error_deg")]["q2"]) == 2.78       # Table V steady error
+        assert float(paper[("phase1", "settling_time_q_s")]["q3"]) == 1.09
+        assert paper[("phase1", "residual_p2p_deg")]["q1"] == ""                    # not in Table V
+    else:
+        # every paired row is marked and every note says whether the figures compare
+        for key, (_, mark) in PAPER_PAIRS.items():
+            assert txt.count(f"[{mark}]") >= 3, key                    # 2 phases + the note
+        assert txt.count("NOT COMPARABLE") == 2 and "COMPARABLE IN NAME ONLY" in txt
     single = format_table(m, fmt, paper=True)
-    assert single.count("Table V") == 6  # settling, overshoot, steady error x 2 phases
+    if fmt == "csv":
+        assert sum(r.startswith("phase") and "Table V" in r for r in single.splitlines()) == 6
+        assert "NOT COMPARABLE" not in single
+    else:
+        rows = [ln for ln in single.splitlines() if ln.lstrip("| ").startswith("Table V [")]
+        assert len(rows) == 6  # settling, overshoot, steady error x 2 phases
+        assert "1.800" in single and "NOT COMPARABLE" in single
+        assert "Peer columns" not in single and "Peer columns" in format_table(m, fmt, paper="MRAC-SMC [19]")
     with pytest.raises(DomainError):
         format_table(m, "html")
     with pytest.raises(DomainError):
@@ -462,6 +517,7 @@ def test_format_text_title_and_whole_run(synthetic_run):
     txt = format_text(run_metrics(synthetic_run), title="synthetic, alpha = 0.95")
     assert txt.splitlines()[0] == "synthetic, alpha = 0.95"
     assert "Whole run" in txt and "Recovery time (s)" in txt and "Torque TV (N m)" in txt
+    assert "Residual e p-p, last 2 s of the run" in txt
 
 
 def test_none_prints_as_dash():
@@ -469,6 +525,8 @@ def test_none_prints_as_dash():
     assert "-" in format_table(m).split("Overshoot")[1].splitlines()[0]
     rows = list(csv.DictReader(io.StringIO(format_table(m, "csv"))))
     assert next(r for r in rows if r["metric"] == "overshoot_deg")["q1"] == ""
+    # a paper dict has no flags: its missing settling figures are "-", not "never"
+    assert "never" not in format_table(m)
 
 
 @pytest.mark.skipif(not TABLES_YAML.exists(), reason="shared paper tables not available")
@@ -581,3 +639,47 @@ def test_window_wrappers_per_joint():
         window_max_abs(run, 0.0, 1.0, x=e[:10])
     with pytest.raises(DomainError, match="last_s"):
         residual_peak_to_peak(run, last_s=0.0)
+
+
+def _quintic(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x ** 3 * (10 - 15 * x + 6 * x * x)
+
+
+def test_error_settling_differs_from_the_references():
+    """Phase 1: q_d is a 2 s quintic to D = 30 deg; q = (D - E0) s(t/2) lags it by E0 s(t/2), then
+    the lag decays, e = -E0 e^{-(t-2)/tau}. Closed forms (band 2 % of D for q, 0.05 deg for e):
+    T_s(q_d) = 2 x* with 1 - s(x*) = 0.02; T_s(q) = 2 + tau ln(E0 / 0.02 D);
+    T_s(e) = tau ln(E0 / 0.05 deg) from the move's end. Phase 2: no move, e rings at 0.2 deg with a
+    4.4 s period from 4 s on: never settles; max |e| over [7, 8] = 0.2 deg (a peak at 7.7 s)."""
+    D, E0, tau = math.radians(30.0), math.radians(1.0), 0.4
+    A, w = math.radians(0.2), 2 * math.pi / 4.4
+    t = np.arange(0.0, 8.0 + 5e-5, 1e-4)
+    ref = D * _quintic(t / 2.0)
+    e = np.where(t < 2.0, -E0 * _quintic(t / 2.0), -E0 * np.exp(-(t - 2.0) / tau))
+    e = np.where(t < 4.0, e, e + A * np.sin(w * (t - 4.0)))
+    z = np.zeros((t.size, 4))
+    run = RunData.from_arrays(t=t, q=(ref + e)[:, None] + z, q_ref=ref[:, None] + z, torque_cmd=z,
+                              segments=(("phase1", 0.0, 2.0), ("grasp", 2.0, 4.0), ("phase2", 4.0, 5.0),
+                                        ("hold", 5.0, 8.0)))
+    m = run_metrics(run)
+    assert m["warnings"] == []
+    p1, p2 = m["phases"]["phase1"], m["phases"]["phase2"]
+    x_star = brentq(lambda x: 1 - _quintic(x) - 0.02, 0.5, 1.0, xtol=1e-14)
+    ts_ref, ts_q = 2 * x_star, 2 + tau * math.log(E0 / (0.02 * D))
+    ts_e = tau * math.log(E0 / math.radians(0.05))
+    assert p1["settling_time_ref_s"][0] == pytest.approx(ts_ref, abs=1e-4)
+    assert p1["settling_time_q_s"][0] == pytest.approx(ts_q, abs=1e-4)
+    assert p1["settling_lag_s"][0] == pytest.approx(ts_q - ts_ref, abs=2e-4)
+    assert p1["settling_time_e_s"][0] == pytest.approx(ts_e, abs=1e-4) and p1["error_settled"][0] is True
+    # steady window [3, 4]: |e| = E0 e^{-(t-2)/tau}, largest at 3 s
+    assert p1["steady_max_error_deg"][0] == pytest.approx(math.degrees(E0 * math.exp(-1 / tau)), rel=1e-6)
+    assert p1["residual_p2p_deg"][0] == pytest.approx(math.degrees(E0 * (1 - math.exp(-2 / tau))), rel=1e-6)
+    # phase 2: the ring (the decay's e^{-5} E0 residue is < 0.007 deg at 4 s, e^{-7.5} E0 at 5 s)
+    assert p2["error_settled"] == [False] * 4 and p2["settling_time_e_s"] == [None] * 4
+    assert p2["steady_max_error_deg"][0] == pytest.approx(0.2, abs=1e-3)
+    # [6, 8]: sin w(t-4) runs from sin 2w (max) down through -1 (at 4 + 3.3 s): p-p = A (1 + sin 2w)
+    assert p2["residual_p2p_deg"][0] == pytest.approx(0.2 * (1 + math.sin(2 * w)), abs=1e-3)
+    assert m["residual_p2p_deg"][0] == pytest.approx(p2["residual_p2p_deg"][0], abs=1e-12)
+    txt = format_text(m)
+    assert "never" in txt.split("Second phase")[1].split("Whole run")[0]

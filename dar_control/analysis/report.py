@@ -49,7 +49,9 @@ OUTPUTS = ("metrics.json", "metrics.md", "metrics.csv", "report.md")
 #: Rows of the supplementary per-phase table (key, label, format); the values
 #: are run_metrics' phase entries, which table.PHASE_ROWS does not show.
 EXTRA_ROWS = (("iae_deg_s", "IAE (° s)", "{:.4f}"), ("itae_deg_s2", "ITAE (° s²)", "{:.4f}"),
-              ("max_error_deg", "Max error (°)", "{:.3f}"))
+              ("max_error_deg", "Max error (°)", "{:.3f}"),
+              ("steady_state_error_deg", "Mean abs e, last 10 % of the window (the old 'steady error') (°)",
+               "{:.3f}"))
 
 #: What each figure reproduces, for report.md.
 CAPTIONS = {
@@ -160,7 +162,8 @@ def _cell(x: Any, spec: str) -> str:
 
 
 def extra_table(metrics: Mapping[str, Mapping], fmt: str = "markdown") -> str:
-    """IAE, ITAE and max error per phase, joint and run (markdown or csv rows)."""
+    """IAE, ITAE, max error and the old mean steady error per phase, joint and run
+    (markdown or csv rows)."""
     from .table import PHASES
     labels = list(metrics)
     joints = list(next(iter(metrics.values()))["joints"])
@@ -187,7 +190,8 @@ def metrics_tables(metrics: Mapping[str, Mapping], paper: bool | str = True) -> 
     """(markdown, csv) of the comparison: Table-V rows, whole-run rows, extra rows."""
     md = ("## Table V metrics\n\n"
           + format_comparison(metrics, "markdown", paper=paper, whole_run=True)
-          + "\n## Error integrals per phase\n\n" + extra_table(metrics, "markdown"))
+          + "\n## Error integrals per phase, and the old mean steady error\n\n"
+          + extra_table(metrics, "markdown"))
     csv_text = format_comparison(metrics, "csv", paper=paper, whole_run=True) + extra_table(metrics, "csv")
     return md, csv_text
 

@@ -12,7 +12,9 @@ Scheme 2 (eq. 36-37, adaptive eq. 53; "q̇_d" in (53) read as q̈_d)::
     T = M {q̈_d − D^{2−α}[β e + γ e^ζ2 + β s + K sat(s/ε)]} + C q̇ + G − Û
 
 with e = q − q_d, sig(s)^ζ1 = |s|^ζ1 sgn(s), sgn replaced by the boundary
-layer sat(s/ε) (Table III: ε = 0.05), and Û the three-in-one estimate of
+layer sat(s/ε) (Table III: ε = 0.05) or, with ``switching = 'smooth'``, by the
+C¹ s/(|s| + ε) (same slope 1/ε at s = 0, no kink at |s| = ε, so no jump in
+the bracket's derivative for D^{2−α} to turn into a torque spike), and Û the three-in-one estimate of
 U = ηφ − B(D^η q) D^η q + J^T F + D (eq. 18-19) updated by one reading of eq.
 54 (:mod:`dar_control.adaptation`). Û = 0 gives the robust schemes.
 
@@ -38,7 +40,7 @@ import numba
 import numpy as np
 
 from . import validate as v
-from .adaptation import DEFAULT_READING, check_reading
+from .adaptation import DEFAULT_READING, DEFAULT_SWITCHING, ORACLE, SWITCHINGS, check_reading, check_switching
 from .errors import ConfigError, DomainError
 from ._soe import caputo_tick
 from .fractional import CaputoBank, FractionalIntegralBank
@@ -46,6 +48,8 @@ from .model import DualArmModel, dynamics_terms
 from .params import N_JOINTS, _known
 
 CONTROLLERS = ("scheme1-robust", "scheme1-adaptive", "scheme2-robust", "scheme2-adaptive")
+#: Simulation only: Û is handed the true U (the offline loop); no node runs them.
+ORACLE_CONTROLLERS = ("scheme1-oracle", "scheme2-oracle")
 DEFAULT_CONTROLLER = "scheme2-adaptive"
 
 
@@ -102,6 +106,9 @@ class ControllerConfig:
     alpha: float = 0.95
     adaptation: str = DEFAULT_READING      # ignored (forced 'none') for robust controllers
     integral_gain: float = 1.0             # c of the derivative_integral reading, [0, 50]
+    adaptation_gain: float = 3000.0        # g of the torque_space readings: Γ = g / Upsilon [1/s²], (0, 1e6]
+    torque_integral_gain: float = 2.0      # c of the torque_space readings, [0, 50]
+    switching: str = DEFAULT_SWITCHING     # sgn(s) replaced by 'sat' (sat(s/ε)) or 'smooth' (s/(|s|+ε))
     torque_limit: np.ndarray = dataclasses.field(default_factory=lambda: np.full(N_JOINTS, 5.0))
     dt: float = 1e-3                       # nominal control period [s]
     horizon: float = 1e5                   # fractional memory covered exactly [s]
@@ -113,6 +120,9 @@ class ControllerConfig:
         set_(self, "alpha", v.in_range("alpha", self.alpha, 0.0, 1.0, lo_open=True, hi_open=True))
         set_(self, "adaptation", check_reading(self.adaptation))
         set_(self, "integral_gain", v.in_range("integral_gain", self.integral_gain, 0.0, 50.0))
+        set_(self, "adaptation_gain", v.in_range("adaptation_gain", self.adaptation_gain, 0.0, 1e6, lo_open=True))
+        set_(self, "torque_integral_gain", v.in_range("torque_integral_gain", self.torque_integral_gain, 0.0, 50.0))
+        set_(self, "switching", check_switching(self.switching))
         set_(self, "torque_limit", _gain("torque_limit", self.torque_limit))
         set_(self, "dt", v.positive("dt", self.dt))
         set_(self, "horizon", v.positive("horizon", self.horizon))
@@ -123,26 +133,42 @@ class ControllerConfig:
 
     @property
     def name(self) -> str:
-        return f"scheme{self.scheme}-{'robust' if self.adaptation == 'none' else 'adaptive'}"
+        kind = {"none": "robust", ORACLE: "oracle"}.get(self.adaptation, "adaptive")
+        return f"scheme{self.scheme}-{kind}"
 
     @classmethod
     def from_scenario(cls, scenario: Mapping[str, Any], controller: str = DEFAULT_CONTROLLER, *,
                       alpha: float | None = None, adaptation: str | None = None,
-                      dt: float | None = None, integral_gain: float | None = None) -> "ControllerConfig":
-        """Build from a scenario mapping (``config/paper.yaml``) and a controller name."""
-        if controller not in CONTROLLERS:
-            raise ConfigError(f"controller = {controller!r} is unknown; allowed {list(CONTROLLERS)}")
+                      dt: float | None = None, integral_gain: float | None = None,
+                      adaptation_gain: float | None = None, torque_integral_gain: float | None = None,
+                      switching: str | None = None) -> "ControllerConfig":
+        """Build from a scenario mapping (``config/paper.yaml``) and a controller name.
+
+        A None (or, for ``adaptation`` and ``switching``, empty) option takes the
+        scenario's value. ``scheme{1,2}-oracle`` (simulation only) is handed Û
+        from outside (:meth:`AifoFtsmc.set_estimate`)."""
+        if controller not in CONTROLLERS + ORACLE_CONTROLLERS:
+            raise ConfigError(f"controller = {controller!r} is unknown; allowed "
+                              f"{list(CONTROLLERS + ORACLE_CONTROLLERS)}")
         scheme = int(controller[6])
         robust = controller.endswith("robust")
         c = scenario.get("controller", {})
         gains = Gains.from_dict(scenario["gains"][f"scheme{scheme}"], f"gains.scheme{scheme}")
-        reading = "none" if robust else (adaptation or c.get("adaptation", DEFAULT_READING))
-        if not robust and reading == "none":
-            raise ConfigError(f"controller {controller} is adaptive; adaptation 'none' is the robust one")
+        if controller.endswith("oracle"):
+            reading = ORACLE
+        else:
+            reading = "none" if robust else (adaptation or c.get("adaptation", DEFAULT_READING))
+            if not robust and reading in ("none", ORACLE):
+                raise ConfigError(f"controller {controller} is adaptive; adaptation {reading!r} is not an "
+                                  f"adaptation law (use {'the robust' if reading == 'none' else 'the oracle'} controller)")
         return cls(scheme=scheme, gains=gains,
                    alpha=c.get("alpha", 0.95) if alpha is None else alpha,
                    adaptation=reading,
                    integral_gain=c.get("integral_gain", 1.0) if integral_gain is None else integral_gain,
+                   adaptation_gain=c.get("adaptation_gain", 3000.0) if adaptation_gain is None else adaptation_gain,
+                   torque_integral_gain=(c.get("torque_integral_gain", 2.0) if torque_integral_gain is None
+                                         else torque_integral_gain),
+                   switching=switching or c.get("switching", DEFAULT_SWITCHING),
                    torque_limit=c.get("torque_limit", [5.0] * N_JOINTS),
                    dt=scenario.get("sim", {}).get("dt", 1e-3) if dt is None else dt)
 
@@ -158,11 +184,13 @@ class ControllerOutput:
     saturated: np.ndarray    # bool per joint
 
 
-_READING_CODE = {"none": 0, "derivative": 1, "derivative_integral": 2, "literal": 3, "literal_integral": 4}
+_READING_CODE = {"none": 0, "derivative": 1, "derivative_integral": 2, "literal": 3, "literal_integral": 4,
+                 "torque_space": 5, ORACLE: 6, "torque_space_plain": 7}
+_SWITCH_CODE = {name: i for i, name in enumerate(SWITCHINGS)}
 _ARG_NAMES = ("q", "qdot", "q_d", "qdot_d", "qddot_d")
 
 # Rows of the packed parameter matrix (4 columns, one per joint) ...
-_BETA, _GAMMA, _LAM, _KEPS, _INVUPS, _LIM, _KI = range(7)
+_BETA, _GAMMA, _LAM, _KEPS, _INVUPS, _LIM, _KI, _GADAPT = range(8)
 # ... and of the packed state (8 columns; joint rows use the first 4).
 _S, _SDOT, _UHAT, _TAU, _E, _SAT, _PREV_E, _PREV_W, _WBUF, _DOUT, _DAE, _DRIVE = range(12)
 
@@ -172,7 +200,9 @@ class AifoFtsmc:
 
     ``step`` is the only mutator; ``reset`` returns to t = 0. A tick is one
     compiled kernel (:func:`_tick`) over packed arrays: the parameters
-    ``_par`` (rows beta, gamma, lambda, K/eps, 1/Upsilon, torque limit) and
+    ``_par`` (rows beta, gamma, lambda, K/eps, 1/Upsilon, torque limit,
+    c beta, g/Upsilon), the scalars ``_sc`` (scheme, reading code, zeta1,
+    zeta2, eps, switching code) and
     the state ``_st`` (rows s, s_dot, Û, T, e, saturated, the banks' last
     inputs and scratch), plus the two SOE banks' arrays.
     """
@@ -184,16 +214,18 @@ class AifoFtsmc:
         a = config.alpha
         n = N_JOINTS
         self._P = model.P
-        self._par = np.zeros((7, n))
+        self._par = np.zeros((8, n))
         self._par[_BETA] = g.beta
         self._par[_GAMMA] = 0.0 if g.gamma is None else g.gamma
         self._par[_LAM] = 0.0 if g.lam is None else g.lam
         self._par[_KEPS] = g.K / g.epsilon
         self._par[_INVUPS] = 1.0 / g.Upsilon
         self._par[_LIM] = config.torque_limit
-        self._par[_KI] = config.integral_gain * g.beta
-        self._sc = np.array([config.scheme, _READING_CODE[config.adaptation], g.zeta1, g.zeta2, g.epsilon],
-                            dtype=float)
+        torque = config.adaptation in ("torque_space", "torque_space_plain")
+        self._par[_KI] = (config.torque_integral_gain if torque else config.integral_gain) * g.beta
+        self._par[_GADAPT] = config.adaptation_gain / g.Upsilon
+        self._sc = np.array([config.scheme, _READING_CODE[config.adaptation], g.zeta1, g.zeta2, g.epsilon,
+                             _SWITCH_CODE[config.switching]], dtype=float)
         # D^alpha e (4 channels) and D^{1-alpha} of [w_dot, s_dot] (8): two fused
         # banks, the second needs s_dot, which needs the first.
         self._bank_e = CaputoBank(np.full(n, a), config.dt, horizon=config.horizon)
@@ -224,6 +256,13 @@ class AifoFtsmc:
         q0, z = np.array(self.model.robot.q0, dtype=float), np.zeros(N_JOINTS)
         for dt in (0.0, self.config.dt, 0.9 * self.config.dt):
             twin.step(q0, z, q0, z, z, dt)
+
+    def set_estimate(self, U_hat) -> None:
+        """Oracle controllers only: Û [N m] (4,) used from the next step on
+        (the offline loop hands in the true U; dar_sim/offline.py)."""
+        if self.config.adaptation != ORACLE:
+            raise ConfigError(f"set_estimate is for the oracle controllers; this is {self.config.name}")
+        self.U_hat[:] = v.finite_array("U_hat", U_hat, (N_JOINTS,))
 
     def set_torque_limit(self, limit) -> None:
         """Change the saturation [N m] per joint (a runtime parameter of the node)."""
@@ -299,7 +338,7 @@ def _surface(par, sc, st, q, qdot, q_d, qdot_d, Ye, Ee, Be, Yw, Ew, Bw, dt, firs
         for i in range(n):
             if not math.isfinite(x[i]):
                 return k
-    scheme, zeta1, zeta2, eps = sc[0], sc[2], sc[3], sc[4]
+    scheme, code, zeta1, zeta2, eps, smooth = sc[0], sc[1], sc[2], sc[3], sc[4], sc[5] == 1.0
     e, dae, pe = st[_E, :n], st[_DAE, :n], st[_PREV_E, :n]
     wbuf, dout, pw = st[_WBUF], st[_DOUT], st[_PREV_W]
     for i in range(n):
@@ -320,14 +359,19 @@ def _surface(par, sc, st, q, qdot, q_d, qdot_d, Ye, Ee, Be, Yw, Ew, Bw, dt, firs
             sdot += gamma * e_pow * e[i]
         si = 0.0 if first else st[_S, i] + 0.5 * dt * (sdot + st[_SDOT, i])
         inside = abs(si) < eps
-        layer = keps if inside else 0.0
+        if smooth:      # d/ds K s/(|s|+ε) = K ε/(|s|+ε)²: continuous, K/ε at s = 0
+            r = eps / (abs(si) + eps)
+            layer = keps * r * r
+        else:           # d/ds K sat(s/ε): K/ε inside the layer, 0 outside
+            layer = keps if inside else 0.0
         if scheme == 2.0:
             w_dot = beta * ed + zeta2 * gamma * e_pow * ed + (beta + layer) * sdot
         else:
             slope = eps ** (zeta1 - 1.0) if inside else zeta1 * abs(si) ** (zeta1 - 1.0)
             w_dot = beta * ed + (beta + lam * slope + layer) * sdot
         wbuf[i] = w_dot
-        wbuf[n + i] = sdot
+        # second group: D^{1-α} of s_dot (= D^{2-α} s), or of s_dot + c β s (torque_space)
+        wbuf[n + i] = sdot + par[_KI, i] * si if code == 5.0 else sdot
         st[_S, i] = si
         st[_SDOT, i] = sdot
     if first:
@@ -344,6 +388,8 @@ def _torque(P, par, sc, st, mcg, q, qdot, qddot_d, dt, first):
     """Û update (one reading of eq. 54) and the torque of eq. 22/36 (52/53), saturated.
 
     While a joint is saturated its Û is not integrated (conditional integration).
+    Reading codes: 1-4 integrate Υ⁻¹ M⁻¹ drive, 5 and 7 (torque_space) Γ M drive,
+    6 (oracle) leaves Û as handed in.
     """
     n = q.shape[0]
     M, C, G = mcg[0:4], mcg[4:8], mcg[8]
@@ -353,7 +399,17 @@ def _torque(P, par, sc, st, mcg, q, qdot, qddot_d, dt, first):
     drive = st[_DRIVE, :n]
     U_hat = st[_UHAT, :n]
     sat = st[_SAT, :n]
-    if code != 0.0 and not first:
+    if (code == 5.0 or code == 7.0) and not first:
+        for i in range(n):                                      # 5: D^{1-α}(s_dot + cβs), filled by _surface
+            drive[i] = dout[n + i] if code == 5.0 else dout[n + i] + par[_KI, i] * st[_S, i]
+        for a in (0, 2):                                        # Γ M drive, 2x2 blocks
+            x1 = M[a, a] * drive[a] + M[a, a + 1] * drive[a + 1]
+            x2 = M[a + 1, a] * drive[a] + M[a + 1, a + 1] * drive[a + 1]
+            if sat[a] == 0.0:
+                U_hat[a] += dt * par[_GADAPT, a] * x1
+            if sat[a + 1] == 0.0:
+                U_hat[a + 1] += dt * par[_GADAPT, a + 1] * x2
+    elif code != 0.0 and code != 6.0 and not first:
         for i in range(n):
             if code == 1.0:
                 drive[i] = dout[n + i]                          # D^{2-α} s

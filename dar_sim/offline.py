@@ -9,6 +9,15 @@ One tick k (t_k = k dt), in the order the ROS graph runs it in lockstep:
 
 Every array of :class:`~dar_control.analysis.run.RunData` holds the values
 at t_k (what the ROS topics carry with stamp t_k).
+
+The oracle controllers (``scheme{1,2}-oracle``, simulation only) are handed
+the true lumped uncertainty one tick late: Û_k = U_{k−1} = M q̈_{k−1} +
+C q̇_{k−1} + G − T_{k−1} (nominal model, the plant's true state and
+acceleration; Û_0 = 0). U_k itself depends on q̈_k and so on T_k (the object's
+inertia, a loss of effectiveness scales T_k): handing in U_k would be an
+algebraic loop. One step late (1 ms) it is the upper bound an estimator
+could reach; for a fault whose U is −ρ T the iteration T_k = T* + ρ T_{k−1}
+converges only for ρ < 1 (a stuck or fully lost motor cannot be helped).
 """
 from __future__ import annotations
 
@@ -19,6 +28,7 @@ import numba
 import numpy as np
 
 from dar_control.analysis.run import RunData
+from dar_control.adaptation import ORACLE
 from dar_control.model import inverse_dynamics
 from dar_control.params import N_JOINTS
 
@@ -56,6 +66,9 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
     bar = _progress(n, progress, scn.controller_config.name)
     t0 = time.perf_counter()
     ideal = sensor.config.ideal
+    oracle = scn.controller_config.adaptation == ORACLE
+    P = ctrl.model.P
+    u_prev, q_k, v_k = np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
     for k in range(n):
         qt, vt = plant.q, plant.qdot
         q, qdot = (qt, vt) if ideal else sensor.measure(qt, vt)
@@ -72,8 +85,14 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
         applied, added = inj.apply(t[k], q, qdot, tau)
         app_rec[k] = applied
         add_rec[k] = added
+        if oracle:
+            q_k[:], v_k[:] = qt, vt
         plant.step(applied, dt)
         acc_rec[k] = plant.qddot_start
+        if oracle:                     # U_k, handed in for tick k + 1 (see the module docstring)
+            inverse_dynamics(P, q_k, v_k, plant.qddot_start, False, u_prev)
+            u_prev -= tau
+            ctrl.set_estimate(u_prev)
         if bar is not None and k % 500 == 0:
             bar.update(min(500, n - k))
     wall = time.perf_counter() - t0
@@ -81,7 +100,7 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
         bar.close()
     if ideal:
         qtrue_rec[:], vtrue_rec[:] = q_rec, qd_rec
-    U_true = _lumped_uncertainty(ctrl.model.P, qtrue_rec, vtrue_rec, acc_rec, tau_rec)
+    U_true = _lumped_uncertainty(P, qtrue_rec, vtrue_rec, acc_rec, tau_rec)
     run = RunData(t=t, q=q_rec, qdot=qd_rec, q_ref=q_ref, qdot_ref=qd_ref, qddot_ref=qdd_ref,
                   torque_cmd=tau_rec, torque_applied=app_rec, fault=add_rec,
                   U_hat=uhat_rec, U_true=U_true, s=s_rec, saturated=sat_rec,

@@ -58,8 +58,8 @@ SPECS = SCENARIO_SPECS + (
     ParamSpec("controller", DEFAULT_CONTROLLER, "AIFO-FTSMC scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or "
               "adaptive, or a baseline (docs/controllers.md)", choices=registry.controller_names(), read_only=True),
     ParamSpec("alpha", 0.95, "Fractional order of the sliding surface [-]", range=(0.01, 0.99), read_only=True),
-    ParamSpec("adaptation", "derivative_integral", "Reading of the adaptation law (54)",
-              choices=[r for r in READINGS if r != "none"], read_only=True),
+    ParamSpec("adaptation", "", "Reading of the adaptation law (54); '' = the params file's controller.adaptation "
+              "(config/paper.yaml: torque_space)", choices=["", *(r for r in READINGS if r != "none")], read_only=True),
     ParamSpec("integral_gain", 1.0, "c of the derivative_integral reading [-]", range=(0.0, 50.0), read_only=True),
     ParamSpec("torque_limit", [5.0] * N_JOINTS, "Torque saturation per joint [N m]", range=(0.0, 50.0),
               length=N_JOINTS),
@@ -81,7 +81,8 @@ class ControllerNode(Node):
         self.rt_priority = realtime_priority(self.p)     # run_node raises the process to it
         data = scenario_data(self.p["params_file"])
         name = self.p["controller"]      # alpha, adaptation, integral_gain go to the controllers that take them
-        cfg = registry.controller_config(name, data, **{k: self.p[k] for k in registry.options(name)
+        cfg = registry.controller_config(name, data, **{k: (self.p[k] if self.p[k] != "" else None)
+                                                        for k in registry.options(name)
                                                         if k in ("alpha", "adaptation", "integral_gain")})
         self.core = registry.build(DualArmModel(RobotParams.from_dict(data["robot"])), cfg)
         self.core.warm_up()              # kernels loaded before the loop runs (realtime: no start stall)

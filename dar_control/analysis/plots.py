@@ -207,10 +207,76 @@ def _per_joint(runs: Runs, title: str, ylabel: str, series, ncol: int = 4,
     return fig
 
 
+def _zoom_start(run: RunData) -> float:
+    """Start of the tracking-error zoom: the end of the last reference move
+    (phase 2), else the first fault onset, else the run's midpoint."""
+    t0, t1 = float(run.t[0]), float(run.t[-1])
+    seg = run.segment("phase2")
+    if seg is not None and t0 < seg.t_end < t1:
+        return seg.t_end
+    onsets = [x for x in run.fault_onsets if t0 < x < t1]
+    return onsets[0] if onsets else 0.5 * (t0 + t1)
+
+
+def _steady_windows(run: RunData) -> list[tuple[float, float]]:
+    """The steady windows of run_metrics (last 1 s of each phase window, from the move's end)."""
+    from .windowed import end_windows
+    out = []
+    for name, tail in (("phase1", "grasp"), ("phase2", "hold")):
+        seg, rest = run.segment(name), run.segment(tail)
+        if seg is not None and rest is not None and seg.t_end < min(rest.t_end, float(run.t[-1])):
+            out.append(end_windows(seg.t_end, min(rest.t_end, float(run.t[-1])))[0])
+    return out
+
+
 def tracking_errors(runs: Runs) -> Figure:
-    """e_i = q_i - q_d,i [deg] per joint (Figs. 7-8)."""
-    return _per_joint(runs, "Tracking errors $e_i = q_i - q_{d,i}$", "$e_{i}$ (deg)",
-                      lambda run, j, label, c: [(np.degrees(run.e[:, j]), dict(color=c, linewidth=1.1), label)])
+    """e_i = q_i - q_d,i [deg] per joint (Figs. 7-8), with a second column that
+    zooms on the time after the last reference move on its own y-scale, where
+    a residual ringing is too small to see at the move's scale. The steady
+    windows of the metrics (last 1 s of each phase window) are hatched and,
+    where the error comes near it, the ±0.05° error-settling band is drawn."""
+    from .windowed import ERROR_BAND
+    run0 = _first(runs)
+    nj = len(run0.joint_names)
+    fig = Figure(figsize=(11, 2.0 * nj + 0.6), dpi=DPI)
+    axes = fig.subplots(nj, 2, sharex="col", squeeze=False, gridspec_kw={"width_ratios": [1.7, 1]})
+    _decorate(axes[:, 0], runs)
+    _decorate(axes[:, 1], runs, label_top=False)
+    for txt in list(axes[0, 1].texts):      # fault labels sit before the zoom's start
+        txt.remove()
+    tz = _zoom_start(run0)
+    t_end = max(float(r.t[-1]) for _, r in runs)
+    band = math.degrees(ERROR_BAND)
+    for j in range(nj):
+        peak = 0.0
+        for (label, run), c in zip(runs, _colours(len(runs))):
+            e = np.degrees(run.e[:, j])
+            for ax in axes[j]:
+                ax.plot(run.t, e, color=c, linewidth=1.1, label=label if j == 0 and ax is axes[j, 0] else None)
+            sel = run.t >= tz
+            if np.any(sel):
+                peak = max(peak, float(np.max(np.abs(e[sel]))))
+        for ax in axes[j]:
+            for a, b in _steady_windows(run0):
+                ax.axvspan(a, b, facecolor="none", edgecolor="tab:green", hatch="///", linewidth=0, alpha=0.35,
+                           zorder=0.5)
+        lim = max(1.15 * peak, 1e-3)
+        zax = axes[j, 1]
+        zax.set_xlim(tz, t_end)
+        zax.set_ylim(-lim, lim)
+        if peak >= 0.3 * band:              # else the band lines would squash the curves
+            for sgn in (1, -1):
+                zax.axhline(sgn * band, color="0.35", linewidth=0.8, linestyle="--")
+        zax.axhline(0.0, color="0.3", linewidth=0.5)
+        axes[j, 0].set_ylabel(f"$e_{{{run0.joint_names[j][1:]}}}$ (deg)")
+    axes[0, 1].set_title(f"zoom: t ≥ {tz:g} s, own scale", fontsize=8)
+    for ax in axes[-1]:
+        ax.set_xlabel("time t (s)")
+    axes[0, 0].fill_between([], [], facecolor="none", edgecolor="tab:green", hatch="///", linewidth=0,
+                            label="steady window (last 1 s of a phase)")
+    axes[0, 0].plot([], [], color="0.35", linewidth=0.8, linestyle="--", label=f"±{band:g}° settling band")
+    _top_legend(fig, [axes[0, 0]], "Tracking errors $e_i = q_i - q_{d,i}$", ncol=len(runs) + 2)
+    return fig
 
 
 def control_torques(runs: Runs) -> Figure:

@@ -6,7 +6,12 @@ matched their topics, then starts the plant (or the myRIO bridge +
 emulator), waits for the scenario to end (the plant stops itself), stops the
 nodes (SIGINT, then SIGTERM, then SIGKILL, each with a timeout), finalises
 the recording and computes the metrics from it (the same code and JSON as the
-offline mode). Ctrl-C stops everything cleanly and keeps the recording.
+offline mode). Ctrl-C stops everything cleanly and keeps the recording, also
+during start-up (the nodes hold SIGINT back until they can stop cleanly) and
+when pressed again during the clean-up (ignored, with a note). Every process
+of a session dies with it, whatever killed it: the kernel sends it SIGHUP
+when the session's process goes (dar_control.nodes.process; a node then
+stops within 1.5 s, zero torque and the bridge disabled first).
 
 Environment: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a fresh
 ``ROS_DOMAIN_ID`` (an exclusive lease) unless the user set them;
@@ -14,6 +19,7 @@ Environment: ``ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`` and a fresh
 """
 from __future__ import annotations
 
+import functools
 import json
 import os
 import re
@@ -60,9 +66,16 @@ class NodeProc:
     code: int | None = None
 
     def start(self, env: dict) -> None:
+        """Start the process (from the main thread: it dies with this one's,
+        process.child_setup); a node running run_node gets SIGINT and SIGTERM
+        held back until it handles them, the emulator does not."""
+        from dar_control.nodes.process import PARENT_ENV, child_setup
+
         self._fh = open(self.log, "wb")
-        self.proc = subprocess.Popen(self.argv, env=env, stdout=self._fh, stderr=subprocess.STDOUT,
-                                     start_new_session=True)
+        me = os.getpid()
+        self.proc = subprocess.Popen(self.argv, env={**env, PARENT_ENV: str(me)}, stdout=self._fh,
+                                     stderr=subprocess.STDOUT, start_new_session=True,
+                                     preexec_fn=functools.partial(child_setup, me, self.name not in _NOT_RUN_NODE))
 
     def poll(self) -> int | None:
         if self.proc is not None and self.code is None:
@@ -235,14 +248,15 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        steal = steal_fraction(cpu0, cpu_times())
-        if bar is not None:
-            bar.close()
-        codes = {}
-        for p in reversed(procs):                  # recorder last: it sees the final messages
-            codes[p.name] = p.stop()
-        if lease is not None:
-            lease.release()
+        with _ignoring_interrupts():            # a second Ctrl-C must not leave nodes running
+            steal = steal_fraction(cpu0, cpu_times())
+            if bar is not None:
+                bar.close()
+            codes = {}
+            for p in reversed(procs):              # recorder last: it sees the final messages
+                codes[p.name] = p.stop()
+            if lease is not None:
+                lease.release()
     if interrupted:
         raise KeyboardInterrupt
     bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
@@ -250,6 +264,28 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
         raise SessionError(f"node(s) exited with errors: {bad} (logs in {logs})")
     return {"bag": record_dir, "wall_time_s": time.monotonic() - t0, "codes": codes, "config": config, "mode": mode,
             "logs": logs, "steps": scn.steps, "sim_time_s": scn.duration, "steal": steal, "plant": plant}
+
+
+class _ignoring_interrupts:
+    """SIGINT and SIGTERM noted and ignored for the block (main thread only):
+    the session's clean-up stops every node whatever the user presses meanwhile."""
+
+    def __enter__(self) -> None:
+        import threading
+
+        self._old = {}
+        if threading.current_thread() is not threading.main_thread():
+            return
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            self._old[sig] = signal.signal(sig, _note_ignored)
+
+    def __exit__(self, *exc) -> None:
+        for sig, h in self._old.items():
+            signal.signal(sig, h)
+
+
+def _note_ignored(signum, frame) -> None:
+    print(f"dar-sim: {signal.Signals(signum).name} ignored: stopping the nodes", file=sys.stderr, flush=True)
 
 
 def cpu_times() -> list[int] | None:
@@ -276,6 +312,8 @@ def steal_fraction(before: Sequence[int] | None, after: Sequence[int] | None) ->
 
 #: the processes behind /dar/effort_applied, started last
 _PLANT_SIDE = ("plant", "myrio_emulator", "myrio_bridge")
+#: session processes that are not run_node nodes (their stop signals are not held back at start-up)
+_NOT_RUN_NODE = ("myrio_emulator",)
 
 
 def _raise_if_dead(procs: Sequence[NodeProc], but: NodeProc | None = None) -> None:

@@ -11,7 +11,12 @@ the loop is closed), before that the start point is held. Not the
 controller's first command: the fault injector may be matched, or running,
 a few hundred ms later (measured 241 ms), and a path that runs while the
 plant is still braked saturates the controller and winds up its adaptation.
-After the path ends the last point is held.
+After the path ends the last point is held. The path's clock follows the
+wall clock but advances at most ``max_step_s`` per tick: a planner that lost
+its CPU resumes where it stopped, near the point the controller held
+meanwhile (it moves a stale reference on by its stale_timeout_s, 50 ms, and
+holds it), not T further down the path (issue 13: a 300 ms stop at 60°/s is
+an 18° step).
 """
 from __future__ import annotations
 
@@ -36,6 +41,9 @@ SPECS = SCENARIO_SPECS + (
     ParamSpec("rate_hz", 250.0, "Reference rate in realtime mode [Hz]; the controller moves the latest point "
               "to each state's stamp, so 250 Hz costs < 2.4e-7 rad (trajectory.shift_reference)",
               range=(1.0, 5000.0), read_only=True),
+    ParamSpec("max_step_s", 0.05, "Realtime: most path time one tick advances [s] (the controller's "
+              "stale_timeout_s: after a longer stall the path resumes where the controller held it)",
+              range=(0.001, 10.0), read_only=True),
 )
 
 
@@ -56,7 +64,9 @@ class PlannerNode(Node):
         self.msg = JointStateMessage()
         lockstep = self.p["mode"] == "lockstep"
         self.pub = self.create_publisher(JointState, L.REFERENCE, loop_qos(lockstep))
-        self.t0_ns = None
+        self.path_wall_ns = None        # realtime: the wall time the path clock was last advanced to
+        self.path_ns = 0                 # realtime: the path's clock, advanced at most max_step_s a tick
+        self.max_step_ns = int(round(self.p["max_step_s"] * 1e9))
         if lockstep:
             # reliable, transient local (not the TimeSource profile): a lost tick would stall lockstep;
             # serialized, read by a fixed offset (shared.RawClockReader)
@@ -85,8 +95,8 @@ class PlannerNode(Node):
         self.last_ns = ns
 
     def on_first_command(self, msg: Float64MultiArray) -> None:
-        if self.t0_ns is None:
-            self.t0_ns = self.get_clock().now().nanoseconds
+        if self.path_wall_ns is None:
+            self.path_wall_ns = self.get_clock().now().nanoseconds
             self.get_logger().info("loop closed: the path starts")
             # only the first one matters: the 1 kHz stream would cost this node a
             # callback per ms for nothing
@@ -94,7 +104,13 @@ class PlannerNode(Node):
 
     def on_timer(self) -> None:
         ns = self.get_clock().now().nanoseconds
-        self.publish_at(ns, 0.0 if self.t0_ns is None else max(0.0, (ns - self.t0_ns) * 1e-9))
+        if self.path_wall_ns is not None:
+            step = ns - self.path_wall_ns
+            if step > self.max_step_ns:
+                self.get_logger().warning(f"planner stalled {step * 1e-6:.0f} ms: the path resumes where it stopped")
+            self.path_ns += min(max(step, 0), self.max_step_ns)
+            self.path_wall_ns = ns
+        self.publish_at(ns, self.path_ns * 1e-9)
 
 
 def main(args=None) -> int:

@@ -7,11 +7,19 @@ lockstep: once the controller, fault injector and planner are matched, the
 plant publishes the state at t = 0 and then advances exactly one step of
 ``dt`` per command received, publishing /clock and the new state; after
 ``duration_s`` it stops (exit code 0). realtime: a wall-clock timer at
-``rate_hz`` advances the plant by the elapsed time with the latest command,
-from the first command on (before it the arms are held still, as by brakes);
-a command older than ``stale_timeout_s`` is then replaced by zero torque.
+``rate_hz`` advances the plant by the elapsed time, in steps of ``dt``, from
+the first command on (before it the arms are held still, as by brakes). Each
+step applies the latest command if it arrived at most ``stale_timeout_s``
+before the step's end, else zero torque: the myRIO's watchdog zeroes the PWM
+50 ms after the last command, and the arms keep moving. So a plant process
+that lost its CPU for T ms catches up T ms of physics on its next tick (held
+command for 50 ms, then zero torque), as the rig would have moved meanwhile,
+instead of integrating T ms of a stale torque in one step or freezing time
+(issue 13); catch-ups beyond ``MAX_CATCH_UP_S`` skip the rest, with a warning.
 """
 from __future__ import annotations
+
+import time
 
 import numpy as np
 from rclpy.node import Node
@@ -21,7 +29,7 @@ from std_msgs.msg import Float64MultiArray
 
 from dar_control.nodes.common import RejectCounter, loop_qos, request_stop, run_node
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, Freshness, JointStateMessage, RawArrayReader,
+from dar_control.nodes.shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, JointStateMessage, RawArrayReader,
                                       realtime_priority)
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
@@ -36,9 +44,14 @@ SPECS = SCENARIO_SPECS + (
     ParamSpec("rate_hz", 1000.0, "Step rate in realtime mode [Hz]", range=(1.0, 5000.0), read_only=True),
     ParamSpec("min_subscribers", 2, "Lockstep: joint_states subscribers to wait for before t = 0",
               range=(0, 32), read_only=True),
-    ParamSpec("stale_timeout_s", 0.05, "Realtime: a command older than this is replaced by zero torque [s]",
-              range=(0.001, 60.0)),
+    ParamSpec("stale_timeout_s", 0.05, "Realtime: a command older than this is replaced by zero torque [s] "
+              "(the myRIO's PWM watchdog)", range=(0.001, 60.0)),
 )
+
+#: realtime: the longest stretch of physics one late tick catches up [s]
+MAX_CATCH_UP_S = 5.0
+#: realtime: a tick this late is logged [s]
+LATE_TICK_S = 0.02
 
 
 class PlantNode(Node):
@@ -56,8 +69,9 @@ class PlantNode(Node):
         self.k = 0
         self.lockstep = self.p["mode"] == "lockstep"
         self.tau = np.zeros(N_JOINTS)
+        self.zero = np.zeros(N_JOINTS)
         self.rejects = RejectCounter(self.get_logger())
-        self.cmd_fresh = Freshness(self.p["stale_timeout_s"])
+        self.cmd_ns: int | None = None                   # realtime: when the latest command arrived (system clock)
         self.state_msg = JointStateMessage()
         loop = loop_qos(self.lockstep)
         self.state_pub = self.create_publisher(JointState, L.JOINT_STATES, loop)
@@ -105,7 +119,7 @@ class PlantNode(Node):
         tau = self.rejects.call(self.read_effort, raw)
         if tau is None:
             return
-        self.cmd_fresh.mark()
+        self.cmd_ns = time.time_ns()     # the ROS clock without sim time, cheaper than get_clock().now()
         self.tau = tau
         if self.lockstep and self.started:
             if self.k >= self.steps:
@@ -120,30 +134,41 @@ class PlantNode(Node):
                 request_stop()
 
     def on_timer(self) -> None:
-        # One clock reading gives both the step and the stamp: the state is
-        # stamped with the instant the physics was advanced to, so stamp
-        # differences equal the plant's steps. (Stamping at publish time, a
-        # separate reading, let preemption between the two put up to ms of
-        # jitter into the controller's dt and made arm 2 chatter.)
+        # One clock reading gives the steps and the stamp: the state is stamped
+        # with the instant the physics was advanced to (t_wall, on a dt grid kept
+        # within dt/2 of the wall clock), so stamp differences equal the plant's
+        # steps. (Stamping at publish time, a separate reading, let preemption
+        # between the two put up to ms of jitter into the controller's dt.)
         now = self.get_clock().now().nanoseconds
-        if self.t_wall is None or self.cmd_fresh.age_s() == float("inf"):   # braked until the first command
+        if self.t_wall is None or self.cmd_ns is None:   # braked until the first command
             self.t_wall = now
             self.publish_state(now)
             return
-        # the elapsed time, capped after a VM stall (docs/topics.md)
-        dt = min((now - self.t_wall) * 1e-9, 0.05)
-        if dt <= 0.0:
+        n = (now - self.t_wall + self.dt_ns // 2) // self.dt_ns
+        if n <= 0:
             return
-        self.t_wall = now
-        tau = self.tau if self.cmd_fresh.fresh else np.zeros(N_JOINTS)
-        self.plant.step(tau, dt)
-        self.k += 1
-        self.publish_state(now)
-        if self.k % 250 == 0:
+        if n * self.dt > LATE_TICK_S:
+            self.late_tick(n)
+        if n * self.dt > MAX_CATCH_UP_S:
+            n = int(MAX_CATCH_UP_S / self.dt)
+            self.t_wall = now - n * self.dt_ns
+        # a step applies the command if it arrived at most stale_timeout_s before the step's end
+        held = min(n, max(0, (self.cmd_ns + int(self.p["stale_timeout_s"] * 1e9) - self.t_wall) // self.dt_ns))
+        for i in range(n):
+            self.plant.step(self.tau if i < held else self.zero, self.dt)
+        self.t_wall += n * self.dt_ns
+        k0, self.k = self.k, self.k + n
+        self.publish_state(self.t_wall)
+        if self.k // 250 != k0 // 250:
             self.get_logger().info(f"progress t = {self.plant.t:.3f} s")
-        if self.plant.t >= self.steps * self.dt:
+        if self.plant.t >= self.steps * self.dt - 0.5 * self.dt:
             self.get_logger().info(f"done: {self.plant.t:.3f} s simulated in real time")
             request_stop()
+
+    def late_tick(self, n: int) -> None:
+        ms = (self.t_wall + n * self.dt_ns - self.cmd_ns) * 1e-6
+        self.get_logger().warning(f"plant tick {n * self.dt * 1e3:.0f} ms late: caught up {n} steps, the last command "
+                                  f"{ms:.0f} ms old at the end (zero torque after {self.p['stale_timeout_s'] * 1e3:g} ms)")
 
 
 def main(args=None) -> int:

@@ -168,6 +168,9 @@ def _sweep(a: argparse.Namespace, opts: RunOptions) -> int:
     except DarError as exc:
         print(f"dar-sim: error: {exc}", file=sys.stderr)
         return 2
+    from dar_control.analysis.table import format_comparison
+
+    print(format_comparison({e["label"]: e for e in res.report.metrics}, "text", whole_run=True))
     print(f"{len(res.bags)} runs; report: {res.report.files.get('report.md', out / 'report')}")
     return 0
 

@@ -681,5 +681,17 @@ def test_error_settling_differs_from_the_references():
     # [6, 8]: sin w(t-4) runs from sin 2w (max) down through -1 (at 4 + 3.3 s): p-p = A (1 + sin 2w)
     assert p2["residual_p2p_deg"][0] == pytest.approx(0.2 * (1 + math.sin(2 * w)), abs=1e-3)
     assert m["residual_p2p_deg"][0] == pytest.approx(p2["residual_p2p_deg"][0], abs=1e-12)
+    assert m["final_max_error_deg"][0] == pytest.approx(p2["steady_max_error_deg"][0], abs=1e-12)
+    # the run goes on 4 s past the hold (a 12 s run of an 8 s schedule): the whole-run figures
+    # follow the data, the phase windows the schedule. Last 1 s [11, 12]: the ring peaks at 11.7 s
+    t2 = np.arange(0.0, 12.0 + 5e-5, 1e-4)
+    e2 = A * np.sin(w * (t2 - 4.0))
+    z2 = np.zeros((t2.size, 4))
+    long = RunData.from_arrays(t=t2, q=e2[:, None] + z2, q_ref=z2, torque_cmd=z2, segments=run.segments)
+    ml = run_metrics(long)
+    assert ml["final_window_s"] == [11.0, pytest.approx(12.0)] and ml["phases"]["phase2"]["window_s"][1] == 8.0
+    assert ml["final_max_error_deg"][0] == pytest.approx(0.2, abs=1e-6)
+    # [10, 12]: w(t-4) from 8.57 to 11.42 rad: max sin 8.57 (at 10 s), min -1 (at 11.7 s)
+    assert ml["residual_p2p_deg"][0] == pytest.approx(0.2 * (1 + math.sin(6 * w)), abs=1e-6)
     txt = format_text(m)
     assert "never" in txt.split("Second phase")[1].split("Whole run")[0]

@@ -410,8 +410,9 @@ def run_metrics(run: RunData, *, band: float = 0.02, band_floor_deg: float = 0.1
     ``residual_window`` s, both from the move's end at the earliest; the
     settling of e from the move's end in an absolute band of
     ``error_band_deg``, held ``settle_dwell`` s) and the reference's own
-    settling are described in docs/metrics.md; the whole run adds the
-    peak-to-peak of e over the last ``residual_window`` s of the data.
+    settling are described in docs/metrics.md; the whole run adds max |e|
+    over the last ``steady_window`` s and the peak-to-peak of e over the last
+    ``residual_window`` s of the data (a run may go on after the hold).
     Fault metrics use the first fault onset for every joint; torque metrics
     use ``torque_cmd`` over the whole run. A missing segment or data that
     stop early give None where a value cannot be computed and a line in
@@ -460,6 +461,8 @@ def run_metrics(run: RunData, *, band: float = 0.02, band_floor_deg: float = 0.1
         "torque_total_variation": [_f(total_variation(u[:, j])) for j in range(nj)],
         "rms_error_deg": [_deg(rms(t, e[:, j])) for j in range(nj)],
         "max_error_deg": [_deg(max_abs(e[:, j])) for j in range(nj)],
+        "final_max_error_deg": [_deg(x) for x in tail_max_abs(run, opts["steady_window_s"])],
+        "final_window_s": [max(float(t[-1]) - opts["steady_window_s"], float(t[0])), float(t[-1])],
         "residual_p2p_deg": [_deg(x) for x in residual_peak_to_peak(run, opts["residual_window_s"])],
         "residual_window_s": [max(float(t[-1]) - opts["residual_window_s"], float(t[0])), float(t[-1])],
         "duration_s": float(t[-1] - t[0]),

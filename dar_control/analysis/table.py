@@ -45,6 +45,7 @@ PHASE_ROWS = (
 RUN_ROWS = (
     ("fault_deviation_deg", "Fault deviation (°)", "{:.3f}"),
     ("recovery_time_s", "Recovery time (s)", "{:.3f}"),
+    ("final_max_error_deg", "Max |e|, last {steady:g} s of the run (°)", "{:.3f}"),
     ("residual_p2p_deg", "Residual e p-p, last {residual:g} s of the run (°)", "{:.3f}"),
     ("peak_torque_nm", "Peak torque (N m)", "{:.3f}"),
     ("torque_total_variation", "Torque TV (N m)", "{:.1f}"),

@@ -8,7 +8,9 @@ Messages go out as the recorded CDR bytes (``Publisher.publish(bytes)``, no
 deserialization), with each topic's recorded QoS (reliability, durability and
 history of the first offered profile; reliable keep-last publishers keep at
 least :data:`RELIABLE_DEPTH` samples, so a reader that falls behind for a
-moment loses nothing). Message k is published at the
+moment loses nothing, and at the end of the bag the node waits up to
+:data:`ACK_TIMEOUT_S` for reliable readers to acknowledge every message
+before it goes away). Message k is published at the
 absolute deadline ``t0 + (log_k - log_window_start) / rate`` on the monotonic
 clock (no accumulated ``sleep(dt)`` drift; a late message goes out at once and
 the next deadlines stay where they were). ``--start``/``--end`` are bag times
@@ -47,7 +49,8 @@ from dar_control.recording.channels import file_channels
 
 _NS = 1_000_000_000
 PREFETCH = 200_000          # messages read ahead (and the largest bag cached for --loop)
-RELIABLE_DEPTH = 1000      # history depth of reliable keep-last publishers (>= the recorded one)
+RELIABLE_DEPTH = 1000        # history depth of reliable keep-last publishers (>= the recorded one)
+ACK_TIMEOUT_S = 5.0         # at the end of the bag, how long reliable readers get to acknowledge it all
 SPIN_S = 0.0002             # the last 0.2 ms before a deadline are spun, not slept (see wait_until)
 
 
@@ -270,6 +273,8 @@ def make_player_node(opts: PlayOptions, topics: dict[str, TopicInfo]) -> Any:
                 if self.opts.delay and self.stop_event.wait(self.opts.delay):
                     return
                 self._play()
+                if not self.stop_event.is_set():
+                    self._wait_acked()
             except BaseException as exc:  # noqa: BLE001 - reported by on_exit
                 self.error = exc
             finally:
@@ -288,6 +293,17 @@ def make_player_node(opts: PlayOptions, topics: dict[str, TopicInfo]) -> Any:
                     return
                 if self.stop_event.wait(0.01):
                     return
+
+        def _wait_acked(self) -> None:
+            """Destroying a publisher drops what its reliable readers have not acknowledged yet
+            (a reader starved for a moment asks for the repair later): wait for their acks first."""
+            from rclpy.duration import Duration
+            deadline = time.monotonic() + ACK_TIMEOUT_S
+            for name, pub in [*self.pubs.items(), (layout.CLOCK, self.clock_pub)]:
+                left = deadline - time.monotonic()
+                if pub is not None and not pub.wait_for_all_acked(Duration(nanoseconds=max(0, int(left * 1e9)))):
+                    self.get_logger().warning(f"{name}: not every message acknowledged by its reliable "
+                                              f"readers within {ACK_TIMEOUT_S:g} s of the end")
 
         def _play(self) -> None:
             # A full collection walks every object of rclpy & co. (~20 ms here, measured

@@ -1,9 +1,12 @@
 """launch/sim.launch.py and config/nodes.yaml stay consistent with the console
-scripts and the parameters each node declares (launch itself is not
-installable here: this checks what can be checked)."""
+scripts, the parameters each node declares and dar-sim's options; the launch
+description, built with stand-ins for launch and launch_ros (not installable
+here), ends the launch when the plant exits."""
 import ast
 import importlib
 import importlib.util
+import sys
+import types
 from pathlib import Path
 
 import pytest
@@ -51,10 +54,12 @@ def test_every_launched_executable_is_a_console_script():
 def test_launch_parameters_and_remappings_exist():
     mod = launch_module()
     assert (ROOT / "config" / mod.PARAMS_FILE).is_file()
+    arguments = {a[0] for a in mod.ARGUMENTS}
     for node in mod.NODES:
         declared = specs_of(node["executable"])
-        for name in node["parameters"]:
+        for name, argument in node["parameters"].items():
             assert name in declared, (node["executable"], name)
+            assert argument in arguments, (node["executable"], name, argument)
     for a, b in mod.REMAP_NO_FAULTS:
         assert a in L.TOPIC_TYPES and b in L.TOPIC_TYPES
 
@@ -73,3 +78,84 @@ def test_nodes_yaml_matches_the_declarations():
 def test_setup_installs_the_launch_file_and_configs():
     text = (ROOT / "setup.py").read_text()
     assert 'glob("launch/*.launch.py")' in text and 'glob("config/*.yaml")' in text
+
+
+def test_launch_arguments_mirror_dar_sim_options():
+    """Each launch argument stands for a dar-sim option with the same default (dar-sim's
+    None for --duration/--record/--params is the argument's 'whole path' / fixed path / '')."""
+    pytest.importorskip("rclpy")
+    from dar_sim.cli import build_parser
+    options = {a.option_strings[0]: a for a in build_parser()._actions if a.option_strings}
+    for name, default, _, option in launch_module().ARGUMENTS:
+        assert option in options, (name, option)
+        want = options[option].default
+        if want is None:
+            assert default in ("", "0.0", "runs/launch"), (name, default)
+        else:
+            assert default == str(want), (name, default, want)
+        if options[option].choices is not None and name != "faults":
+            assert default in options[option].choices
+
+
+# ----------------------------------------------------------- the description, launch stood in for
+class _Action:
+    """Records how the launch file constructs an action or substitution."""
+
+    def __init__(self, *args, **kwargs):
+        self.args, self.kwargs = args, kwargs
+
+
+def _stand_ins(monkeypatch):
+    names = {"launch": ["LaunchDescription"],
+             "launch.actions": ["DeclareLaunchArgument", "EmitEvent", "RegisterEventHandler"],
+             "launch.conditions": ["IfCondition", "UnlessCondition"],
+             "launch.event_handlers": ["OnProcessExit"], "launch.events": ["Shutdown"],
+             "launch.substitutions": ["LaunchConfiguration", "PythonExpression"],
+             "launch_ros": [], "launch_ros.actions": ["Node"], "launch_ros.parameter_descriptions": ["ParameterValue"],
+             "ament_index_python": [], "ament_index_python.packages": []}
+    for module, classes in names.items():
+        m = types.ModuleType(module)
+        for c in classes:
+            setattr(m, c, type(c, (_Action,), {}))
+        monkeypatch.setitem(sys.modules, module, m)
+    sys.modules["ament_index_python.packages"].get_package_share_directory = lambda pkg: f"/share/{pkg}"
+
+
+def _kind(x):
+    return type(x).__name__
+
+
+def test_the_plant_exit_shuts_the_launch_down(monkeypatch):
+    _stand_ins(monkeypatch)
+    mod = launch_module()
+    desc = mod.generate_launch_description()
+    actions = desc.args[0]
+    nodes = [a for a in actions if _kind(a) == "Node"]
+    handlers = [a for a in actions if _kind(a) == "RegisterEventHandler"]
+    plants = [n for n in nodes if n.kwargs["executable"] == "plant"]
+    assert len(plants) == 2                                   # with and without the fault injector
+    assert {_kind(p.kwargs["condition"]) for p in plants} == {"IfCondition", "UnlessCondition"}
+    assert len(handlers) == len(plants)
+    for handler, plant in zip(handlers, plants):
+        on_exit = handler.args[0]
+        assert _kind(on_exit) == "OnProcessExit" and on_exit.kwargs["target_action"] is plant
+        (emit,) = on_exit.kwargs["on_exit"]
+        assert _kind(emit) == "EmitEvent" and _kind(emit.kwargs["event"]) == "Shutdown"
+    # every node once (the plant in its two variants), with the arguments bound to its parameters
+    assert sorted(n.kwargs["executable"] for n in nodes) == sorted(
+        [s["executable"] for s in mod.NODES] + ["plant"])
+    declared = [a.args[0] for a in actions if _kind(a) == "DeclareLaunchArgument"]
+    assert declared == [a[0] for a in mod.ARGUMENTS]
+    for node in nodes:
+        spec = next(s for s in mod.NODES if s["executable"] == node.kwargs["executable"])
+        bound = node.kwargs["parameters"][1]
+        for param, argument in spec["parameters"].items():
+            value = bound[param].args[0]
+            source = value if _kind(value) == "LaunchConfiguration" else None
+            if param == "faults":                             # true -> paper, through a PythonExpression
+                assert _kind(value) == "PythonExpression"
+                source = next(p for p in value.args[0] if _kind(p) == "LaunchConfiguration")
+            assert source.args[0] == argument, (spec["executable"], param)
+    no_faults = next(p for p in plants if _kind(p.kwargs["condition"]) == "UnlessCondition")
+    assert no_faults.kwargs["remappings"] == list(mod.REMAP_NO_FAULTS)
+    assert no_faults.kwargs["parameters"][1]["min_subscribers"] == 2

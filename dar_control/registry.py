@@ -16,13 +16,16 @@ for every controller.
 """
 from __future__ import annotations
 
+import dataclasses
 import functools
+import inspect
 from typing import Any, Mapping
 
 from .baselines import (AdaptiveGainSmc, AsmcGains, BaselineConfig, Itsmc, ItsmcConfig, PdCtc, PdCtcGains, RbfSmc,
                         RbfSmcGains, Smc, SmcGains)
 from .baselines._common import gains_from_dict
-from .controllers import CONTROLLERS, DEFAULT_CONTROLLER, AifoFtsmc, ControllerConfig, Gains
+from . import controllers as _aifo
+from .controllers import CONTROLLERS, DEFAULT_CONTROLLER, AifoFtsmc, ControllerConfig
 from .errors import ConfigError
 from .model import DualArmModel
 from .params import N_JOINTS, config_dir, deep_update, load_yaml
@@ -47,9 +50,15 @@ DESCRIPTIONS: dict[str, str] = {
     "asmc": "SMC with an adaptive switching gain (Plestan et al. 2010), the adaptive-SMC family",
 }
 
+#: AIFO names ControllerConfig.from_scenario builds: the four above and any
+#: simulation-only ones it defines (the oracle schemes), which no node lists
+_AIFO_NAMES = CONTROLLERS + tuple(getattr(_aifo, "ORACLE_CONTROLLERS", ()))
+#: the AIFO options: every keyword of from_scenario (alpha, adaptation, dt, ...)
+_AIFO_OPTIONS = tuple(k for k, p in inspect.signature(ControllerConfig.from_scenario).parameters.items()
+                      if p.kind is inspect.Parameter.KEYWORD_ONLY)
 #: overrides each controller takes besides its own gain names (None = not given)
-_OPTIONS = {name: ("alpha", "adaptation", "integral_gain", "dt") for name in CONTROLLERS}
-_OPTIONS["itsmc"] = ("adaptation", "integral_gain", "dt")
+_OPTIONS = {name: _AIFO_OPTIONS for name in _AIFO_NAMES}
+_OPTIONS["itsmc"] = tuple(k for k in _AIFO_OPTIONS if k != "alpha")
 _OPTIONS.update({name: ("dt", "torque_limit") for name in _BASELINES})
 
 
@@ -60,12 +69,12 @@ def controller_names() -> tuple[str, ...]:
 
 def describe(name: str) -> str:
     """The one-line description of ``name``."""
-    return DESCRIPTIONS[check_name(name)]
+    return DESCRIPTIONS.get(check_name(name), "AIFO-FTSMC, simulation only (ControllerConfig.from_scenario)")
 
 
 def check_name(name: str) -> str:
-    if name not in DESCRIPTIONS:
-        raise ConfigError(f"controller = {name!r} is unknown; allowed {list(DESCRIPTIONS)}")
+    if name not in _OPTIONS:
+        raise ConfigError(f"controller = {name!r} is unknown; allowed {list(_OPTIONS)}")
     return name
 
 
@@ -101,7 +110,7 @@ def controller_config(name: str, scenario: Mapping[str, Any], **overrides):
     check_name(name)
     given = {k: val for k, val in overrides.items() if val is not None}
     opts = _OPTIONS[name]
-    if name in CONTROLLERS:
+    if name in _AIFO_NAMES:
         _refuse(name, set(given) - set(opts), opts)
         return ControllerConfig.from_scenario(scenario, name, **given)
     ctl = scenario.get("controller", {})
@@ -109,7 +118,7 @@ def controller_config(name: str, scenario: Mapping[str, Any], **overrides):
     section = baseline_section(scenario)
     if name == "itsmc":
         _refuse(name, set(given) - set(opts), opts)
-        return _itsmc(scenario, section.get("itsmc", {}), ctl, dt, **given)
+        return _itsmc(scenario, section.get("itsmc") or {}, dt, **given)
     gains_cls, _ = _BASELINES[name]
     limit = given.pop("torque_limit", ctl.get("torque_limit", [5.0] * N_JOINTS))
     gains = dict(section.get(name) or {})
@@ -119,27 +128,24 @@ def controller_config(name: str, scenario: Mapping[str, Any], **overrides):
     return BaselineConfig(name, gains_from_dict(gains_cls, gains, f"baselines.{name}"), torque_limit=limit, dt=dt)
 
 
-def _itsmc(scenario, sec: Mapping[str, Any], ctl: Mapping[str, Any], dt: float, *, adaptation=None,
-           integral_gain=None) -> ItsmcConfig:
-    """The adaptive counterpart of ``scheme{N}-adaptive`` at alpha = 1: the
-    scheme's gains (merged with ``baselines.itsmc.gains``), the same reading
-    of eq. 54 and integral gain as the AIFO controllers."""
-    sec = dict(sec)
+def _itsmc(scenario, sec: Mapping[str, Any], dt: float, **given) -> ItsmcConfig:
+    """``scheme{N}-adaptive`` at alpha = 1: built by ControllerConfig.from_scenario
+    (the scheme's gains merged with ``baselines.itsmc.gains``, the scenario's
+    reading of eq. 54 and every other AIFO option) at a stand-in alpha, then
+    re-checked as an :class:`ItsmcConfig` with alpha = 1."""
     unknown = sorted(set(sec) - {"scheme", "gains"})
     if unknown:
         raise ConfigError(f"baselines.itsmc has unknown key(s) {unknown}; allowed ['gains', 'scheme']")
     scheme = sec.get("scheme", 2)
     if scheme not in (1, 2) or isinstance(scheme, bool):
         raise ConfigError(f"baselines.itsmc.scheme = {scheme!r} is out of range; allowed 1 or 2")
-    gains = deep_update(scenario["gains"][f"scheme{scheme}"], sec.get("gains") or {})
-    reading = adaptation or ctl.get("adaptation", "derivative_integral")
-    if reading == "none":
+    key = f"scheme{scheme}"
+    merged = deep_update(dict(scenario), {"gains": {key: deep_update(scenario["gains"][key], sec.get("gains") or {})}})
+    if given.get("adaptation") == "none":
         raise ConfigError("itsmc is the adaptive counterpart (scheme N adaptive at alpha = 1); adaptation 'none' "
                           "is not one of its readings")
-    return ItsmcConfig(scheme=scheme, gains=Gains.from_dict(gains, f"gains.scheme{scheme} (itsmc)"),
-                       adaptation=reading,
-                       integral_gain=ctl.get("integral_gain", 1.0) if integral_gain is None else integral_gain,
-                       torque_limit=ctl.get("torque_limit", [5.0] * N_JOINTS), dt=dt)
+    base = ControllerConfig.from_scenario(merged, f"{key}-adaptive", alpha=0.5, dt=dt, **given)
+    return ItsmcConfig(**{f.name: getattr(base, f.name) for f in dataclasses.fields(ControllerConfig)} | {"alpha": 1.0})
 
 
 def _refuse(name: str, extra: set, allowed) -> None:

@@ -27,6 +27,11 @@ import numpy as np
 
 from dar_control.analysis.run import RunData
 from dar_control.controllers import AifoFtsmc, _tick
+
+try:                                              # the baselines of issue 14 (dar_control.baselines)
+    from dar_control.baselines import AdaptiveGainSmc, Itsmc, PdCtc, RbfSmc, Smc, ctc, rbf
+except ImportError:                               # a checkout without them: AIFO-FTSMC only
+    ctc = rbf = None
 from dar_control.params import N_JOINTS
 
 from .faults import _apply
@@ -61,6 +66,20 @@ def _aifo_tick(c, q, qdot, q_d, qdot_d, qddot_d, dt, first):
     """Adapter: AifoFtsmc's tick on its packed arrays ``c``."""
     P, par, sc, st, mcg, Ye, Ee, Be, Yw, Ew, Bw = c
     return _tick(P, par, sc, st, mcg, q, qdot, q_d, qdot_d, qddot_d, Ye, Ee, Be, Yw, Ew, Bw, dt, first)
+
+
+@numba.njit(cache=True)
+def _ctc_tick(c, q, qdot, q_d, qdot_d, qddot_d, dt, first):
+    """Adapter: the pd-ctc / smc / asmc kernel (baselines.ctc._tick) on its arrays."""
+    P, par, st, aux, mcg = c
+    return ctc._tick(P, par, st, aux, mcg, q, qdot, q_d, qdot_d, qddot_d, dt, first)
+
+
+@numba.njit(cache=True)
+def _rbf_tick(c, q, qdot, q_d, qdot_d, qddot_d, dt, first):
+    """Adapter: the rbf-smc kernel (baselines.rbf._tick) on its arrays."""
+    P, par, st, aux, mcg = c
+    return rbf._tick(P, par, st, aux, mcg, q, qdot, q_d, qdot_d, qddot_d, dt, first)
 
 
 @numba.njit(cache=True)
@@ -170,6 +189,48 @@ def _loop_aifo(c, outs, pl, fl, sn, ref, rec, abort):
     return 0, t.shape[0], emax
 
 
+@numba.njit(cache=True)
+def _loop_ctc(c, outs, pl, fl, sn, ref, rec, abort):
+    """The whole run with a baseline of the ctc family (dar_control.baselines); returns (status, ticks run, max |e| [rad])."""
+    ideal, sens, sst, noise = sn
+    t, qr, qdr, qddr = ref
+    dt = pl[3]
+    nj = qr.shape[1]
+    work = np.zeros((3, nj))
+    qm, vm = np.empty(nj), np.empty(nj)
+    emax = 0.0
+    for k in range(t.shape[0]):
+        q, qdot = _sense(k, pl[4], ideal, sens, sst, noise, qm, vm)
+        bad = _ctc_tick(c, q, qdot, qr[k], qdr[k], qddr[k], dt, k == 0)
+        status, emax = _after(k, bad, q, qdot, outs, pl, fl, (t, qr), rec, work, emax)
+        if status == 3:
+            return 3, k, emax
+        if status >= 0 or emax > abort:
+            return (status if status >= 0 else 1), k + 1, emax
+    return 0, t.shape[0], emax
+
+
+@numba.njit(cache=True)
+def _loop_rbf(c, outs, pl, fl, sn, ref, rec, abort):
+    """The whole run with a baseline of the rbf family (dar_control.baselines); returns (status, ticks run, max |e| [rad])."""
+    ideal, sens, sst, noise = sn
+    t, qr, qdr, qddr = ref
+    dt = pl[3]
+    nj = qr.shape[1]
+    work = np.zeros((3, nj))
+    qm, vm = np.empty(nj), np.empty(nj)
+    emax = 0.0
+    for k in range(t.shape[0]):
+        q, qdot = _sense(k, pl[4], ideal, sens, sst, noise, qm, vm)
+        bad = _rbf_tick(c, q, qdot, qr[k], qdr[k], qddr[k], dt, k == 0)
+        status, emax = _after(k, bad, q, qdot, outs, pl, fl, (t, qr), rec, work, emax)
+        if status == 3:
+            return 3, k, emax
+        if status >= 0 or emax > abort:
+            return (status if status >= 0 else 1), k + 1, emax
+    return 0, t.shape[0], emax
+
+
 # ----------------------------------------------------------------- adapters
 def _aifo_arrays(ctrl: AifoFtsmc, dt: float):
     """(tick, packed arrays, output views) of a fresh AifoFtsmc for step dt."""
@@ -184,8 +245,19 @@ def _aifo_arrays(ctrl: AifoFtsmc, dt: float):
     return _loop_aifo, c, (ctrl.s, ctrl.U_hat, ctrl._tau, ctrl._sat_row)
 
 
+def _baseline_arrays(loop):
+    def pack(ctrl, dt: float):
+        ctrl._first = False                      # the object is consumed by the compiled run
+        return loop, (ctrl._P, ctrl._par, ctrl._st, ctrl._aux, ctrl._mcg), (ctrl.s, ctrl.U_hat, ctrl._tau,
+                                                                          ctrl._sat_row)
+    return pack
+
+
 #: controller class -> function(controller, dt) -> (run kernel, arrays, (s, U_hat, tau, sat)) or None
 ADAPTERS = {AifoFtsmc: _aifo_arrays}
+if ctc is not None:
+    ADAPTERS.update({Itsmc: _aifo_arrays, PdCtc: _baseline_arrays(_loop_ctc), Smc: _baseline_arrays(_loop_ctc),
+                     AdaptiveGainSmc: _baseline_arrays(_loop_ctc), RbfSmc: _baseline_arrays(_loop_rbf)})
 
 
 def _sensor_arrays(sensor, n: int):

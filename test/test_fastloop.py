@@ -31,6 +31,25 @@ def test_compiled_loop_equals_offline(controller, sensor):
     assert fast.max_abs_error == pytest.approx(np.max(np.abs(ref.q - ref.q_ref)), abs=1e-12)
 
 
+def _baselines():
+    try:
+        from dar_control import registry
+    except ImportError:
+        return []
+    return [n for n in registry.controller_names() if not n.startswith("scheme")]
+
+
+@pytest.mark.parametrize("controller", _baselines())
+def test_compiled_loop_equals_offline_for_baselines(controller):
+    scn = build_scenario(RunOptions(controller=controller, duration=5.0))
+    assert fastloop.supports(scn), f"{controller} has no compiled adapter"
+    ref = run_offline(scn).run
+    fast = fastloop.run_fast(scn)
+    assert fast.ok
+    for f in FIELDS:
+        np.testing.assert_allclose(getattr(fast.run, f), getattr(ref, f), rtol=0, atol=1e-9, err_msg=f)
+
+
 def test_abort_on_error_limit():
     scn = build_scenario(RunOptions(duration=2.0))
     res = fastloop.run_fast(scn, abort_error_rad=1e-6, make_run=False)
@@ -41,8 +60,8 @@ def test_abort_on_error_limit():
 
 def test_diverged_plant_is_a_status_not_an_exception(tmp_path):
     p = tmp_path / "wild.yaml"
-    p.write_text(yaml.safe_dump({"gains": {"scheme2": {"K": [1e4] * 4, "beta": [50.0] * 4}},
-                                 "controller": {"torque_limit": [1e5] * 4}}))
+    p.write_text(yaml.safe_dump({"gains": {"scheme2": {"K": [1e5] * 4, "beta": [50.0] * 4}},
+                                 "controller": {"torque_limit": [1e6] * 4}}))
     scn = build_scenario(RunOptions(params=str(p), duration=3.0))
     with pytest.raises(DomainError, match="diverged"):
         run_offline(scn)

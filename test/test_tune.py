@@ -99,10 +99,10 @@ def test_diverged_run_is_pruned_not_raised(data):
     base = build_scenario(RunOptions())
     train, _ = scenario_sets(0, 1, 0, 3.0, base.faults)
     ev = Evaluator("scheme2-adaptive", train, duration=3.0, abort_error_deg=1e9)
-    wild = {"gains": {"scheme2": {"K": [1e4] * 4, "beta": [50.0] * 4}}, "controller": {"torque_limit": [1e5] * 4}}
+    wild = {"gains": {"scheme2": {"K": [1e5] * 4, "beta": [50.0] * 4}}, "controller": {"torque_limit": [1e6] * 4}}
     with pytest.raises(Diverged, match="plant diverged"):
         ev.evaluate(wild)
-    ev.abort_rad = 0.001                          # and the early abort on the error limit
+    ev.abort_rad = 1e-6                           # and the early abort on the error limit [rad]
     with pytest.raises(Diverged, match=r"aborted \(\|e\| above the limit\)"):
         ev.evaluate(None)
     cost, per = Evaluator("scheme2-adaptive", train, duration=3.0).evaluate(None)

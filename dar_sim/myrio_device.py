@@ -37,7 +37,7 @@ class DeviceSession:
         self.loop_hz = int(loop_hz)
         self.capabilities = int(capabilities)
         self.pwm_range = pwm_freq_range
-        self.decoder = P.StreamDecoder()
+        self.decoder = P.StreamDecoder(report_rejected=True)   # refused frames come out to be NACKed
         self.host_seq = P.SeqTracker()
         self.config = P.LinkConfig(self.encoder_cpr, P.DEFAULT_PWM_FREQ_HZ, self.watchdog_max_ms,
                                    self._rate(P.DEFAULT_STATE_RATE_HZ))
@@ -97,9 +97,13 @@ class DeviceSession:
         s = ((_EN if self.outputs_live else 0) | (_WD if self.watchdog_latched else 0)
              | (_ES if self.estop_latched else 0) | (_CF if self.configured else 0)
              | (_OV if self._overrun else 0) | (_DF if self.driver_faulted else 0))
+        return s | (_RX if self._rx_errors() != self._rx_err_mark else 0)
+
+    def _rx_errors(self) -> int:
+        """Receive errors of §4.5 RX_ERROR: every §7 counter but frames_ok and unknown_type
+        (a TYPE of a newer minor version is no error); resyncs count bytes lost between frames."""
         st = self.decoder.stats
-        errors = st.crc_errors + st.oversize + st.bad_length + st.payload_errors + st.truncated
-        return s | (_RX if errors != self._rx_err_mark else 0)
+        return st.crc_errors + st.oversize + st.bad_length + st.payload_errors + st.truncated + st.resyncs
 
     # ------------------------------------------------------------- input
     def receive(self, data: bytes, now: float, drop: Callable[[], bool] | None = None) -> None:
@@ -112,7 +116,10 @@ class DeviceSession:
             if drop is None or not drop():
                 self._handle(frame, now)
 
-    def _handle(self, frame: P.Frame, now: float) -> None:
+    def _handle(self, frame: P.Frame | P.Rejected, now: float) -> None:
+        if isinstance(frame, P.Rejected):
+            self._rejected(frame, now)
+            return
         msg, seq = frame
         if isinstance(msg, P.Hello):
             self._hello(msg, seq, now)
@@ -125,14 +132,31 @@ class DeviceSession:
                 self.host_seq.update(seq)
         # HELLO_ACK / STATE / NACK from a host: nothing to do
 
+    def _rejected(self, r: P.Rejected, now: float) -> None:
+        """A CRC-valid frame the decoder refused (§5.3 step 2, §7): answered with a NACK, and
+        nothing else changes (outputs, latches, configuration, SEQ tracking, the watchdog)."""
+        if r.type == P.MsgType.HELLO and r.payload[0] != P.PROTOCOL_VERSION[0]:
+            self._version_mismatch(r.seq)       # another major version: its fields are not ours to check
+        elif r.type == P.MsgType.COMMAND and not self.configured:
+            code = P.NackCode.VERSION if self.version_mismatch else P.NackCode.NOT_CONFIGURED
+            self._nack(code, r.type, r.seq, 0, now)
+        elif r.type in (P.MsgType.HELLO, P.MsgType.COMMAND) or r.code == P.NackCode.UNKNOWN_TYPE:
+            self._nack(r.code, r.type, r.seq, r.detail, now)
+        # an invalid HELLO_ACK from a host: counted (payload_errors) only
+
+    def _version_mismatch(self, seq: int) -> None:
+        self.counts["hellos"] += 1
+        self._zero()
+        self.configured, self.version_mismatch = False, True
+        self._send(P.HelloAck(P.HelloResult.VERSION_MISMATCH, seq, self.config, self.capabilities))
+
     def _hello(self, h: P.Hello, seq: int, now: float) -> None:
+        if h.version_major != P.PROTOCOL_VERSION[0]:
+            self._version_mismatch(seq)
+            return
         self.counts["hellos"] += 1
         self._zero()
         want = h.config
-        if h.version_major != P.PROTOCOL_VERSION[0]:
-            self.configured, self.version_mismatch = False, True
-            self._send(P.HelloAck(P.HelloResult.VERSION_MISMATCH, seq, self.config, self.capabilities))
-            return
         lo, hi = self.pwm_range
         cfg = P.LinkConfig(self.encoder_cpr, min(max(want.pwm_freq_hz, lo), hi),
                            min(want.watchdog_ms, self.watchdog_max_ms), self._rate(want.state_rate_hz))
@@ -211,8 +235,7 @@ class DeviceSession:
             if self._ticks % (self.loop_hz // self.config.state_rate_hz) == 0:
                 self._send(P.State(t_us, encoders, self.status, self.last_cmd_seq))
                 self.counts["states"] += 1
-                st = self.decoder.stats
-                self._rx_err_mark = st.crc_errors + st.oversize + st.bad_length + st.payload_errors + st.truncated
+                self._rx_err_mark = self._rx_errors()
                 self._overrun = False
             self._ticks += 1
         if now >= self._next_hb:

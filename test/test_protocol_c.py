@@ -91,14 +91,30 @@ def python_kind(raw: bytes) -> dict:
         return {"error": exc.kind}
 
 
-def python_stream(parts: list[bytes]) -> list[dict]:
-    """What the C ``stream`` command prints for ``'/'.join(hex parts)``."""
-    dec, out = StreamDecoder(), []
+def python_stream(parts: list[bytes], rejects: bool = False) -> list[dict]:
+    """What the C ``stream`` (``rejects``) command prints for ``'/'.join(hex parts)``."""
+    dec, out = StreamDecoder(report_rejected=rejects), []
     for k, part in enumerate(parts):
         if k:
             out += dec.flush()
         out += dec.feed(part)
-    return [frame_to_dict(f) for f in out] + [{"stats": dataclasses.asdict(dec.stats), "pending": dec.pending}]
+    return [{"rejected": f.type, "seq": f.seq, "code": int(f.code), "detail": f.detail}
+            if isinstance(f, P.Rejected) else frame_to_dict(f) for f in out] + [
+        {"stats": dataclasses.asdict(dec.stats), "pending": dec.pending}]
+
+
+def refused_frames(rng: random.Random, n: int) -> bytes:
+    """CRC-valid frames with random payloads (many invalid) and unknown TYPEs, between good ones."""
+    out = []
+    for _ in range(n):
+        typ = rng.choice([int(t) for t in P.MsgType] + [0x42, 0x00])
+        size = P.PAYLOAD_SIZE.get(typ, rng.randrange(0, 12))
+        payload = bytes(rng.choice([0, 0, 0xFF, 0x27, rng.randrange(256)]) for _ in range(size))
+        body = P.SYNC + bytes((size, typ)) + rng.randrange(65536).to_bytes(2, "little") + payload
+        out.append(body + P.crc16_ccitt_false(body).to_bytes(2, "little"))
+        if rng.random() < 0.3:
+            out.append(encode(random_message(rng), rng.randrange(65536)))
+    return b"".join(out)
 
 
 def corrupt_stream(rng: random.Random, n: int) -> bytes:
@@ -201,6 +217,21 @@ def test_c_stream_parser_matches_python(cli, seed):
     assert len(want) > 200  # most frames survive
     for chunk in ("1", str(rng.randint(2, 100))):
         got = [json.loads(g) for g in run(cli, "stream", chunk, stdin=" / ".join(p.hex() for p in parts))]
+        assert got == want
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_c_reports_refused_frames_with_the_nack_python_gives(cli, seed):
+    """The parser callback's refused frames (the myRIO NACKs them, §5.3) and dar_validate's
+    code and detail equal StreamDecoder(report_rejected=True)'s Rejected, in stream order."""
+    rng = random.Random(100 + seed)
+    parts = [refused_frames(rng, 300), corrupt_stream(rng, 50)]
+    want = python_stream(parts, rejects=True)
+    codes = {d["code"] for d in want if "rejected" in d}
+    assert codes >= {int(c) for c in (P.NackCode.BAD_CONFIG, P.NackCode.BAD_MODE, P.NackCode.BAD_FLAGS,
+                                       P.NackCode.OUT_OF_RANGE, P.NackCode.UNKNOWN_TYPE)}, codes
+    for chunk in ("1", "33"):
+        got = [json.loads(g) for g in run(cli, "rejects", chunk, stdin=" / ".join(p.hex() for p in parts))]
         assert got == want
 
 

@@ -402,6 +402,43 @@ class Frame(NamedTuple):
     seq: int
 
 
+class Rejected(NamedTuple):
+    """A CRC-valid frame the receiver does not deliver (§7 step 7): an unknown TYPE
+    or a field out of range; ``code``/``detail`` are what a NACK answers (§4.7)."""
+    type: int
+    seq: int
+    code: NackCode
+    detail: int
+    payload: bytes
+
+
+def payload_fault(typ: int, payload: bytes) -> tuple[NackCode, int] | None:
+    """Why a CRC-valid payload of TYPE ``typ`` cannot be delivered, as ``(NACK code, detail)``,
+    or None if it is valid. The checks and their order are ``dar_validate``'s in C: config
+    fields zero (BAD_CONFIG, detail = field index 0 cpr .. 3 rate, the first zero one); COMMAND
+    mode (BAD_MODE, detail = mode), then flags (BAD_FLAGS, detail = flags), then PWM duties
+    (OUT_OF_RANGE, detail = the lowest channel beyond +/-10000)."""
+    cls = _BY_TYPE.get(typ)
+    if cls is None:
+        return NackCode.UNKNOWN_TYPE, 0
+    v = cls.STRUCT.unpack(payload)
+    if cls is Hello or cls is HelloAck:
+        for i, x in enumerate(v[2:6] if cls is Hello else v[5:9]):
+            if x == 0:
+                return NackCode.BAD_CONFIG, i
+    elif cls is Command:
+        mode, flags = v[0], v[1]
+        if mode not in CommandMode._value2member_map_:
+            return NackCode.BAD_MODE, mode
+        if flags & ~COMMAND_FLAGS_MASK:
+            return NackCode.BAD_FLAGS, flags
+        if mode == CommandMode.PWM:
+            for i, x in enumerate(v[2:6]):
+                if not -DUTY_FULL_SCALE <= x <= DUTY_FULL_SCALE:
+                    return NackCode.OUT_OF_RANGE, i
+    return None
+
+
 # --- codec -----------------------------------------------------------------
 def encode(msg: Message, seq: int) -> bytes:
     """Return the complete frame (sync .. CRC) carrying ``msg`` with SEQ ``seq``.
@@ -546,13 +583,19 @@ class StreamDecoder:
     A false or truncated header followed by silence holds back the frames
     after it until more bytes arrive; call :meth:`flush` when the line has
     been idle (docs/myrio_protocol.md §7) to resolve it.
+
+    ``report_rejected=True``: CRC-valid frames of an unknown TYPE or with a
+    field out of range come out as :class:`Rejected` among the frames, in
+    stream order, so that a myRIO can NACK them (§5.3), as the C parser's
+    callback gets them; otherwise they only count.
     """
 
     _CHUNK = 4096
 
-    def __init__(self) -> None:
+    def __init__(self, report_rejected: bool = False) -> None:
         self._buf = bytearray()
         self._in_sync = True
+        self.report_rejected = bool(report_rejected)
         self.stats = StreamStats()
 
     @property
@@ -577,7 +620,8 @@ class StreamDecoder:
         -------
         list of Frame
             Decoded, CRC-checked, range-checked frames; rejected bytes only
-            change :attr:`stats`.
+            change :attr:`stats` (with ``report_rejected``, CRC-valid refused
+            frames also come as :class:`Rejected`).
 
         Raises
         ------
@@ -657,6 +701,10 @@ class StreamDecoder:
                     st.unknown_type += 1
                 else:
                     st.payload_errors += 1
+                if self.report_rejected:
+                    # payload_fault finds what _payload refused (test_protocol_spec checks they agree)
+                    code, detail = payload_fault(typ, payload) or (NackCode.BAD_CONFIG, 0)
+                    out.append(Rejected(typ, seq, code, detail, payload))  # type: ignore[arg-type]
                 continue
             st.frames_ok += 1
             out.append(Frame(msg, seq))

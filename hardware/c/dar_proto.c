@@ -130,9 +130,13 @@ int dar_validate(const dar_msg_t *msg, uint16_t *detail)
         return check_config(&msg->u.hello_ack.config, detail);
     case DAR_MSG_COMMAND:
         if (msg->u.command.mode != DAR_MODE_PWM && msg->u.command.mode != DAR_MODE_TORQUE) {
+            if (detail) *detail = msg->u.command.mode;
             return DAR_NACK_BAD_MODE;
         }
-        if (msg->u.command.flags & (uint8_t)~DAR_CMD_FLAGS_MASK) return DAR_NACK_BAD_FLAGS;
+        if (msg->u.command.flags & (uint8_t)~DAR_CMD_FLAGS_MASK) {
+            if (detail) *detail = msg->u.command.flags;
+            return DAR_NACK_BAD_FLAGS;
+        }
         if (msg->u.command.mode == DAR_MODE_PWM) {
             for (i = 0; i < DAR_N_CHANNELS; ++i) {
                 int v = msg->u.command.values[i];

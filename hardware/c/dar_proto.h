@@ -191,7 +191,9 @@ int dar_payload_size(uint8_t type);       /* LEN of a known TYPE, else -1 */
 
 /* Semantic checks of a message (ranges, modes, flags). Returns 0 when valid,
  * else the DAR_NACK_* code to answer with; *detail (may be NULL) receives
- * the offending channel or config field index. */
+ * the first zero config field index (BAD_CONFIG), the mode (BAD_MODE), the
+ * flags (BAD_FLAGS) or the lowest channel out of range (OUT_OF_RANGE),
+ * checked in that order (docs/myrio_protocol.md §4.7). */
 int dar_validate(const dar_msg_t *msg, uint16_t *detail);
 
 /* Encode msg into out[cap]. Returns the frame size (8 + LEN) or

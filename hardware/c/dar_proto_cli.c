@@ -9,6 +9,8 @@
  *                               '/' = idle line -> dar_parser_flush), fed to the
  *                               parser K bytes at a time (default 1);
  *                               -> one JSON line per accepted frame, then {"stats": {...}}
+ *   dar_proto_cli rejects [K]   as stream, and each CRC-valid refused frame as
+ *                               {"rejected": TYPE, "seq": ..., "code": NACK code, "detail": ...}
  *   dar_proto_cli seq [R]       stdin: one SEQ per line -> "kind lost" lines, then counters
  *   dar_proto_cli crc           stdin: one hex string per line -> CRC as 4 hex digits
  */
@@ -226,11 +228,20 @@ static int cmd_encode(void)
     return 0;
 }
 
+static int show_rejected = 0;
+
 static void on_frame(void *ctx, const dar_raw_frame_t *raw, const dar_msg_t *msg, int status)
 {
+    uint16_t detail = 0;
+    int code;
     (void)ctx;
-    (void)raw;
-    if (status == DAR_OK && msg) print_msg(msg);
+    if (status == DAR_OK && msg) {
+        print_msg(msg);
+    } else if (show_rejected) {
+        code = status == DAR_E_TYPE ? DAR_NACK_UNKNOWN_TYPE : dar_validate(msg, &detail);
+        printf("{\"rejected\": %u, \"seq\": %u, \"code\": %d, \"detail\": %u}\n", (unsigned)raw->type,
+               (unsigned)raw->seq, code, (unsigned)detail);
+    }
 }
 
 static void feed_chunked(dar_parser_t *p, const uint8_t *data, size_t n, size_t chunk)
@@ -322,11 +333,16 @@ int main(int argc, char **argv)
         long k = argc >= 3 ? strtol(argv[2], NULL, 10) : 1;
         return cmd_stream(k > 0 ? (size_t)k : 1u);
     }
+    if (argc >= 2 && strcmp(argv[1], "rejects") == 0) {
+        long k = argc >= 3 ? strtol(argv[2], NULL, 10) : 1;
+        show_rejected = 1;
+        return cmd_stream(k > 0 ? (size_t)k : 1u);
+    }
     if (argc >= 2 && strcmp(argv[1], "seq") == 0) {
         long r = argc >= 3 ? strtol(argv[2], NULL, 10) : 3;
         return cmd_seq(r > 0 && r < 256 ? (unsigned)r : 3u);
     }
     if (argc >= 2 && strcmp(argv[1], "crc") == 0) return cmd_crc();
-    fprintf(stderr, "usage: %s decode|encode|stream [chunk]|seq [restart_after]|crc\n", argv[0]);
+    fprintf(stderr, "usage: %s decode|encode|stream [chunk]|rejects [chunk]|seq [restart_after]|crc\n", argv[0]);
     return 2;
 }

@@ -44,8 +44,8 @@ controller:
   # Reading of eq. 54 (a deviation from the paper's letter; docs/paper_readings.md):
   # torque_space: U_hat_dot = Gamma M(q) D^(1-alpha) (s_dot + c beta s), Gamma = diag(g / Upsilon)
   adaptation: torque_space
-  adaptation_gain: 3000.0              # g [1/s^2], (0, 1e6]: the s-loop gain M^-1 Gamma M has Gamma's eigenvalues
-  torque_integral_gain: 2.0            # c of the torque_space readings [-], [0, 50]; stable in the boundary layer for c < 1 + K/(eps beta)
+  adaptation_gain: 4000.0              # g [1/s^2], (0, 1e6]: the s-loop gain M^-1 Gamma M has Gamma's eigenvalues
+  torque_integral_gain: 1.0            # c of the torque_space readings [-], [0, 50]; stable in the boundary layer for c < 1 + K/(eps beta)
   integral_gain: 1.0                   # c of derivative_integral: U_hat_dot = Ups^-1 M^-1 (D^(2-alpha) s + c beta s); > 1 loses stability at alpha 0.8
   switching: sat                       # sgn(s) -> sat(s/eps) (Table III) or smooth: s/(|s| + eps), C^1
 

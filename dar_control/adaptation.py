@@ -79,3 +79,43 @@ def check_switching(name: str) -> str:
     if name not in SWITCHINGS:
         raise DomainError(f"switching = {name!r} is unknown; allowed {list(SWITCHINGS)}")
     return name
+
+
+def estimate_weight(reading: str, M, Upsilon, adaptation_gain: float = 4000.0):
+    """The matrix X of Û̇ = X · drive for one arm's 2x2 inertia ``M`` [kg m²]:
+    Υ⁻¹ M⁻¹ for the readings of eq. 54 as printed, Γ M = diag(g/Υ) M for
+    ``torque_space`` and ``torque_space_plain``. The s-loop sees M⁻¹ X."""
+    import numpy as np
+
+    M = np.asarray(M, dtype=float)
+    inv_ups = np.diag(1.0 / np.asarray(Upsilon, dtype=float))
+    if reading in ("torque_space", "torque_space_plain"):
+        return adaptation_gain * inv_ups @ M
+    if reading in ("derivative", "derivative_integral", "literal", "literal_integral"):
+        return inv_ups @ np.linalg.inv(M)
+    raise ValueError(f"reading {reading!r} has no estimate weight")
+
+
+def linear_s_loop(M, X, k, beta, c: float, keep=None):
+    """State matrix of the linearised s-loop of one arm (docs/paper_readings.md):
+    states (s, ṡ, ν = M⁻¹(U − Û)), frozen M, α → 1 (exact for torque_space
+    at any α inside the boundary layer), constant U::
+
+        s̈ = −N k ṡ + ν,   ν̇ = −M⁻¹ B X (ṡ + c β s),   N = M⁻¹ B M
+
+    ``k`` = β + K/ε inside the boundary layer (β outside it), ``keep`` the
+    share of torque each motor delivers (B = diag(keep); 1 − loss under a
+    loss of effectiveness, default all 1)."""
+    import numpy as np
+
+    M = np.asarray(M, dtype=float)
+    B = np.diag(np.ones(2) if keep is None else np.asarray(keep, dtype=float))
+    Mi = np.linalg.inv(M)
+    A = np.zeros((6, 6))
+    A[0:2, 2:4] = np.eye(2)
+    A[2:4, 2:4] = -Mi @ B @ M @ np.diag(k)
+    A[2:4, 4:6] = np.eye(2)
+    L = Mi @ B @ np.asarray(X, dtype=float)
+    A[4:6, 0:2] = -L @ np.diag(c * np.asarray(beta, dtype=float))
+    A[4:6, 2:4] = -L
+    return A

@@ -106,8 +106,8 @@ class ControllerConfig:
     alpha: float = 0.95
     adaptation: str = DEFAULT_READING      # ignored (forced 'none') for robust controllers
     integral_gain: float = 1.0             # c of the derivative_integral reading, [0, 50]
-    adaptation_gain: float = 3000.0        # g of the torque_space readings: Γ = g / Upsilon [1/s²], (0, 1e6]
-    torque_integral_gain: float = 2.0      # c of the torque_space readings, [0, 50]
+    adaptation_gain: float = 4000.0        # g of the torque_space readings: Γ = g / Upsilon [1/s²], (0, 1e6]
+    torque_integral_gain: float = 1.0      # c of the torque_space readings, [0, 50]
     switching: str = DEFAULT_SWITCHING     # sgn(s) replaced by 'sat' (sat(s/ε)) or 'smooth' (s/(|s|+ε))
     torque_limit: np.ndarray = dataclasses.field(default_factory=lambda: np.full(N_JOINTS, 5.0))
     dt: float = 1e-3                       # nominal control period [s]
@@ -165,8 +165,8 @@ class ControllerConfig:
                    alpha=c.get("alpha", 0.95) if alpha is None else alpha,
                    adaptation=reading,
                    integral_gain=c.get("integral_gain", 1.0) if integral_gain is None else integral_gain,
-                   adaptation_gain=c.get("adaptation_gain", 3000.0) if adaptation_gain is None else adaptation_gain,
-                   torque_integral_gain=(c.get("torque_integral_gain", 2.0) if torque_integral_gain is None
+                   adaptation_gain=c.get("adaptation_gain", 4000.0) if adaptation_gain is None else adaptation_gain,
+                   torque_integral_gain=(c.get("torque_integral_gain", 1.0) if torque_integral_gain is None
                                          else torque_integral_gain),
                    switching=switching or c.get("switching", DEFAULT_SWITCHING),
                    torque_limit=c.get("torque_limit", [5.0] * N_JOINTS),
@@ -370,8 +370,17 @@ def _surface(par, sc, st, q, qdot, q_d, qdot_d, Ye, Ee, Be, Yw, Ew, Bw, dt, firs
             slope = eps ** (zeta1 - 1.0) if inside else zeta1 * abs(si) ** (zeta1 - 1.0)
             w_dot = beta * ed + (beta + lam * slope + layer) * sdot
         wbuf[i] = w_dot
-        # second group: D^{1-α} of s_dot (= D^{2-α} s), or of s_dot + c β s (torque_space)
-        wbuf[n + i] = sdot + par[_KI, i] * si if code == 5.0 else sdot
+        # second group: D^{1-α} of s_dot (= D^{2-α} s), or (torque_space) of s_dot + c β ε sw(s/ε)
+        # with the switching function sw: c β s inside the layer, bounded outside it, where the
+        # loop has lost the gain K/ε and an integral of s would make it unstable (docs/paper_readings.md)
+        if code == 5.0:
+            if smooth:
+                sw = eps * si / (abs(si) + eps)
+            else:
+                sw = si if inside else math.copysign(eps, si)
+            wbuf[n + i] = sdot + par[_KI, i] * sw
+        else:
+            wbuf[n + i] = sdot
         st[_S, i] = si
         st[_SDOT, i] = sdot
     if first:

@@ -14,11 +14,12 @@ import sys
 from pathlib import Path
 
 from dar_control import registry
-from dar_control.controllers import DEFAULT_CONTROLLER
-from dar_control.errors import DarError
+from dar_control.controllers import DEFAULT_CONTROLLER, ORACLE_CONTROLLERS
+from dar_control.errors import ConfigError, DarError
 from dar_control.realtime import DEFAULT_PRIORITY, MAX_PRIORITY
 from dar_control.adaptation import READINGS
 
+from .faults import torque_demand_warnings
 from .scenario import RunOptions, build_scenario
 from .sensor import SensorConfig
 
@@ -38,14 +39,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rt-priority", type=int, default=DEFAULT_PRIORITY, metavar="N",
                    help="realtime sessions: SCHED_FIFO priority of the loop's processes, 0 = the normal "
                         f"scheduler, 1-{MAX_PRIORITY} (needs CAP_SYS_NICE or an rtprio limit; default: %(default)s)")
-    p.add_argument("--controller", choices=registry.controller_names(), default=DEFAULT_CONTROLLER,
+    p.add_argument("--controller", choices=registry.controller_names() + ORACLE_CONTROLLERS, default=DEFAULT_CONTROLLER,
                    metavar="NAME", help="AIFO-FTSMC scheme 1 (eq. 22/52) or 2 (eq. 36/53), robust or adaptive, "
-                   "or a baseline (--list-controllers) (default: %(default)s)")
+                   "or a baseline (--list-controllers), or (--mode offline only) scheme1-oracle / scheme2-oracle, "
+                   "handed the true U (default: %(default)s)")
     p.add_argument("--list-controllers", action="store_true", help="print every controller name, one line each, "
                    "and exit")
     p.add_argument("--alpha", type=float, default=None, help="fractional order of the surface, (0, 1) (default: 0.95)")
     p.add_argument("--adaptation", choices=[r for r in READINGS if r != "none"], default=None,
-                   help="reading of the adaptation law (54) (default: the scenario's, derivative_integral; "
+                   help="reading of the adaptation law (54) (default: the scenario's, torque_space; "
                         "docs/paper_readings.md)")
     p.add_argument("--faults", default="paper", metavar="{paper,none,FILE}",
                    help="actuator faults: the paper's (eq. 63-64), none, or a YAML file (default: %(default)s)")
@@ -83,7 +85,12 @@ def main(argv: list[str] | None = None) -> int:
     if a.sweep:
         return _sweep(a, opts)
     try:
+        if opts.controller in ORACLE_CONTROLLERS and a.mode != "offline":
+            raise ConfigError(f"controller {opts.controller} is simulation-only (handed the true U); "
+                              f"allowed with --mode offline, not {a.mode}")
         scn = build_scenario(opts)
+        for line in torque_demand_warnings(scn.faults, scn.data.get("controller", {}).get("torque_limit", [5.0] * 4)):
+            print(f"dar-sim: warning: {line}", file=sys.stderr)
         if a.mode == "offline":
             from .offline import run_offline
 

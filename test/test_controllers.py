@@ -117,3 +117,50 @@ def test_unknown_controller_and_gain_key():
         Gains.from_dict(dict(SCENARIO["gains"]["scheme2"], Kp=1.0))
     with pytest.raises(ConfigError, match="K"):
         Gains.from_dict(dict(SCENARIO["gains"]["scheme2"], K=[1, 1, -1, 1]))
+
+
+def test_set_estimate_is_for_the_oracle_only():
+    with pytest.raises(ConfigError, match="oracle"):
+        make().set_estimate(np.ones(4))
+    c = make("scheme2-oracle")
+    assert c.config.name == "scheme2-oracle"
+    c.set_estimate(np.array([0.1, 0.2, 0.3, 0.4]))
+    tau = c.step(Q0, Z, Q0, Z, Z)
+    G = DualArmModel(ROBOT).gravity(Q0)
+    np.testing.assert_allclose(tau, G - [0.1, 0.2, 0.3, 0.4], atol=1e-12)     # Û as handed in, no update
+    with pytest.raises(DomainError, match="U_hat"):
+        c.set_estimate(np.full(4, np.nan))
+
+
+def test_adaptive_names_refuse_the_oracle_and_bad_options():
+    with pytest.raises(ConfigError, match="oracle"):
+        make(adaptation="oracle")
+    with pytest.raises(DomainError, match="switching"):
+        make(switching="tanh")
+    with pytest.raises(DomainError, match="adaptation_gain"):
+        make(adaptation_gain=0.0)
+    with pytest.raises(DomainError, match="torque_integral_gain"):
+        make(torque_integral_gain=-1.0)
+
+
+@pytest.mark.parametrize("switching", ["sat", "smooth"])
+def test_switching_functions_agree_at_the_surface(switching):
+    """sat(s/ε) and s/(|s|+ε) have the same slope 1/ε at s = 0: for a tiny error the
+    two controllers give the same torque to first order."""
+    e = np.array([1e-7, 0, 0, 0])
+    out = {}
+    for sw in ("sat", switching):
+        c = make(switching=sw)
+        c.step(Q0, Z, Q0, Z, Z)
+        out[sw] = [c.step(Q0 + e, Z, Q0, Z, Z).copy() for _ in range(20)][-1]
+    np.testing.assert_allclose(out[switching], out["sat"], rtol=1e-5, atol=1e-12)
+
+
+def test_smooth_switching_differs_outside_the_layer():
+    e = np.array([5e-2, 0, 0, 0])
+    taus = []
+    for sw in ("sat", "smooth"):
+        c = make("scheme2-robust", switching=sw)
+        c.step(Q0, Z, Q0, Z, Z)
+        taus.append([c.step(Q0 + e, Z, Q0, Z, Z).copy() for _ in range(300)][-1])
+    assert abs(taus[0][0] - taus[1][0]) > 1e-6

@@ -82,3 +82,51 @@ def test_fault_file(tmp_path):
     assert f.kind == "bias" and math.isinf(f.rate)
     with pytest.raises(ConfigError, match="cannot read"):
         load_faults(str(tmp_path / "missing.yaml"))
+
+
+def test_drift_grows_with_time():
+    inj = FaultInjector([Fault("drift", joint=2, onset=1.0, slope=0.2, until=3.0)])
+    assert inj.apply(2.5, Q, QD, T)[1][1] == pytest.approx(0.2 * 1.5)
+    assert inj.apply(3.5, Q, QD, T)[1][1] == 0.0       # cleared
+
+
+def test_locked_brake_holds_the_onset_position():
+    inj = FaultInjector([Fault("locked", joint=3, onset=1.0, stiffness=100.0, damping=2.0)])
+    inj.apply(1.0, Q, QD, T)                            # the joint locks at Q[2]
+    q = Q.copy()
+    q[2] += 0.01
+    applied, _ = inj.apply(1.5, q, QD, T)
+    assert applied[2] == pytest.approx(100.0 * -0.01 - 2.0 * QD[2])   # the motor's torque is gone
+    np.testing.assert_array_equal(applied[[0, 1, 3]], T[[0, 1, 3]])
+
+
+@pytest.mark.parametrize("d, word", [
+    ({"kind": "bias", "joint": 1, "onset": 1.0, "loss": 0.5}, "does not take"),
+    ({"kind": "loss_of_effectiveness", "joint": 1, "onset": 1.0, "kappa": 1.0}, "does not take"),
+    ({"kind": "stuck", "joint": 1, "onset": 1.0, "bias": 1.0}, "does not take"),
+    ({"kind": "locked", "joint": 1, "onset": 1.0, "stiffness": 0.0}, "stiffness"),
+    ({"kind": "drift", "joint": 1, "onset": 1.0, "slope": 1e3}, "slope"),
+])
+def test_a_kind_takes_only_its_own_parameters(d, word):
+    with pytest.raises((ConfigError, DomainError), match=word):
+        Fault.from_dict(d)
+
+
+def test_torque_demand_warnings_name_what_no_limit_can_cancel():
+    from dar_sim.faults import torque_demand_warnings
+
+    lim = [5.0] * 4
+    assert torque_demand_warnings(load_faults("paper"), lim) == []           # kappa 0.01: 0.25 N m
+    w = torque_demand_warnings(load_faults("paper", kappa=1.0), lim)          # 25 N m
+    assert len(w) == 1 and "motor 1" in w[0] and "25 N m" in w[0] and "5 N m" in w[0]
+    assert len(torque_demand_warnings([Fault("bias", joint=2, onset=1.0, bias=-6.0)], lim)) == 1
+    assert len(torque_demand_warnings([Fault("drift", joint=2, onset=1.0, slope=0.1)], lim)) == 1   # no end
+    assert torque_demand_warnings([Fault("drift", joint=2, onset=1.0, slope=0.1, until=11.0)], lim) == []
+
+
+def test_dar_sim_warns_when_a_fault_asks_more_than_the_limit(capsys):
+    from dar_sim.cli import main
+
+    assert main(["--mode", "offline", "--kappa", "1", "--duration", "0.2", "--no-progress"]) == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "paper_phi1" in err and "torque limit" in err

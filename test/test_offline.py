@@ -2,7 +2,9 @@
 
 Figures the issue asks for and we do not reach are marked xfail(strict=True)
 with the reason: the test still runs and fails loudly if the figure is ever
-reached (then drop the mark). The thresholds are never loosened.
+reached (then drop the mark). The thresholds are never loosened. The two
+arm-2 figures of issue 2 are met since the torque_space adaptation law
+(issue 12); the max-based figures are in test/test_control_quality.py.
 """
 import json
 
@@ -48,12 +50,6 @@ def test_fault_deviation_of_arm1(default_run):
     assert max(m["fault_deviation_deg"][:2]) <= 0.5
 
 
-LOSSY_MOTOR = ("motor 3 keeps 20 % of its torque (eq. 64): joint 3's loop gain drops five-fold; with Table III's "
-               "Upsilon3 = 1.7 and the stable integral gain c = 1 (c = 2 diverges at alpha = 0.8) arm 2 deviates "
-               "~0.65 deg and settles slowly (docs/ablation.md)")
-
-
-@pytest.mark.xfail(strict=True, reason=LOSSY_MOTOR)
 def test_fault_deviation_of_arm2(default_run):
     _, m = default_run
     assert max(m["fault_deviation_deg"][2:]) <= 0.5
@@ -65,7 +61,6 @@ def test_phase2_steady_error_arms_without_the_lossy_motor(default_run):
     assert max(ss[0], ss[1]) <= 0.05
 
 
-@pytest.mark.xfail(strict=True, reason=LOSSY_MOTOR)
 def test_phase2_steady_error_arm2(default_run):
     _, m = default_run
     ss = m["phases"]["phase2"]["steady_state_error_deg"]
@@ -127,3 +122,32 @@ def test_warm_up_leaves_each_core_as_it_was():
                 r = [core.apply(9.0, q_d, qd_d, np.full(4, 0.5))[0].copy()]
             outs.append(np.array(r))
         np.testing.assert_array_equal(outs[0], outs[1], err_msg=make.__name__)
+
+
+def test_disturbed_scenario_runs(tmp_path):
+    """config/disturbed.yaml (the paper's scenario plus D(t) of 0.1 N m per joint) through dar-sim."""
+    from dar_control.params import config_dir
+
+    out = tmp_path / "m.json"
+    params = config_dir() / "disturbed.yaml"
+    assert dar_sim_main(["--mode", "offline", "--params", str(params), "--metrics-json", str(out),
+                         "--no-progress"]) == 0
+    m = json.loads(out.read_text())
+    assert m["config"]["params_file"] == str(params)
+    assert max(m["max_error_deg"]) < 0.5                     # bounded: 0.25 deg measured
+    assert max(m["phases"]["phase2"]["steady_max_error_deg"]) < 0.3
+    res = run_offline(build_scenario(RunOptions(params=str(params), duration=2.0)))
+    base = run_offline(build_scenario(RunOptions(duration=2.0))).run
+    assert 0.09 < np.abs(res.run.U_true - base.U_true).max() < 0.2      # D(t) of 0.1 N m is in U
+
+
+def test_oracle_is_handed_the_true_U_one_tick_late():
+    run = run_offline(build_scenario(RunOptions(controller="scheme2-oracle", duration=5.0))).run
+    np.testing.assert_array_equal(run.U_hat[0], np.zeros(4))
+    np.testing.assert_allclose(run.U_hat[1:], run.U_true[:-1], rtol=0, atol=1e-12)
+    assert run.meta["controller"] == "scheme2-oracle"
+
+
+def test_oracle_is_offline_only(capsys):
+    assert dar_sim_main(["--mode", "lockstep", "--controller", "scheme2-oracle", "--duration", "0.1"]) == 2
+    assert "offline" in capsys.readouterr().err

@@ -2,8 +2,9 @@
 
 :class:`DeviceSession` is what the myRIO's LabVIEW/C code must do, written
 in Python for the emulator and as an executable reference: handshake (§5.1),
-COMMAND processing (§5.3), the command watchdog and latches (§5.4), NACK
-rate limiting (§4.7), SEQ tracking of host frames (§6), the idle flush (§7)
+COMMAND processing (§5.3), NACKs for refused frames (§4.7, §11), the command
+watchdog and latches (§5.4), NACK rate limiting (§4.7), SEQ tracking of host
+frames (§6), the idle flush (§7)
 and the STATE / HEARTBEAT schedule (§5.2). Time ``now`` is in seconds
 (monotonic), passed in.
 

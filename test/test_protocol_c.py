@@ -220,6 +220,15 @@ def test_c_stream_parser_matches_python(cli, seed):
         assert got == want
 
 
+def test_c_gives_the_documented_nack_of_each_refused_vector(cli):
+    invalid = {name: h for name, h, _ in doc_table("vectors:invalid")}
+    for name, code, detail in doc_table("vectors:nack"):
+        (got, _) = [json.loads(g) for g in run(cli, "rejects", stdin=invalid[name])]
+        raw = bytes.fromhex(invalid[name])
+        assert got == {"rejected": raw[3], "seq": int.from_bytes(raw[4:6], "little"), "code": int(code),
+                       "detail": int(detail)}, name
+
+
 @pytest.mark.parametrize("seed", range(2))
 def test_c_reports_refused_frames_with_the_nack_python_gives(cli, seed):
     """The parser callback's refused frames (the myRIO NACKs them, §5.3) and dar_validate's

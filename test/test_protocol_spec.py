@@ -151,6 +151,18 @@ def test_the_host_counts_a_refused_myrio_frame_as_lost_in_its_seq_tracking():
     assert host.decoder.stats.unknown_type == 1 and host.rx_seq.lost == 1
 
 
+# ------------------------------------------------ §10.4: the documented NACK of each refused vector
+def test_the_emulated_myrio_answers_each_refused_vector_as_documented():
+    from test_protocol import INVALID, doc_table
+    rows = doc_table("vectors:nack")
+    assert len(rows) == 5
+    for name, code, detail in rows:
+        raw, _ = INVALID[name]
+        rig = Rig()
+        rig.configure()
+        assert rig.send(raw) == [Nack(int(code), raw[3], int.from_bytes(raw[4:6], "little"), int(detail))], name
+
+
 # ------------------------------------------------ §11 corner cases
 def test_estop_wins_over_enable_and_clear_faults_in_the_same_command():
     rig = Rig()

@@ -232,8 +232,9 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     if status is not None:
         status.unlink(missing_ok=True)   # a previous run's "done" would end this one at once
     cpu0 = None
+    intr = _Interrupts()
     try:
-        _start_recorded_first(procs, env)
+        _start_recorded_first(procs, env, check=intr.check)
         t_plant = time.monotonic()                   # the budget is the plant side's: start-up and run
         cpu0 = cpu_times()
         while plant_proc.poll() is None and not _emulated_done(status, scn.duration):
@@ -243,12 +244,14 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
             if bar is not None:
                 bar.update(_sim_time(plant_proc.log) - bar.n)
             time.sleep(0.2)                          # a supervisor poll, not a test wait
+            intr.check()
         if status is None and plant_proc.code != 0:
             raise SessionError(f"node plant exited with code {plant_proc.code}:\n{plant_proc.tail()}")
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        with _ignoring_interrupts():            # a second Ctrl-C must not leave nodes running
+        intr.cleaning = True                    # a second Ctrl-C must not leave nodes running
+        try:
             steal = steal_fraction(cpu0, cpu_times())
             if bar is not None:
                 bar.close()
@@ -257,7 +260,9 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
                 codes[p.name] = p.stop()
             if lease is not None:
                 lease.release()
-    if interrupted:
+        finally:
+            intr.restore()
+    if interrupted or intr.hit is not None:        # a Ctrl-C is never lost, even one at the very end
         raise KeyboardInterrupt
     bad = {n: c for n, c in codes.items() if c not in (0, -signal.SIGINT)}
     if bad:
@@ -266,26 +271,38 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
             "logs": logs, "steps": scn.steps, "sim_time_s": scn.duration, "steal": steal, "plant": plant}
 
 
-class _ignoring_interrupts:
-    """SIGINT and SIGTERM noted and ignored for the block (main thread only):
-    the session's clean-up stops every node whatever the user presses meanwhile."""
+class _Interrupts:
+    """SIGINT, SIGTERM and SIGHUP during a session (main thread only) set a flag
+    that :meth:`check`, called at the session's polls, turns into
+    KeyboardInterrupt: raised anywhere, it can be swallowed (seen: a Ctrl-C
+    during a node's start landed in logging's fork handler, "Exception
+    ignored in _releaseLock", and the session ran on). Once ``cleaning``, they
+    are noted and ignored: the clean-up stops every node whatever is pressed."""
 
-    def __enter__(self) -> None:
+    def __init__(self) -> None:
         import threading
 
+        self.hit: int | None = None
+        self.cleaning = False
         self._old = {}
-        if threading.current_thread() is not threading.main_thread():
-            return
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            self._old[sig] = signal.signal(sig, _note_ignored)
+        if threading.current_thread() is threading.main_thread():
+            for sig in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+                self._old[sig] = signal.signal(sig, self._handle)
 
-    def __exit__(self, *exc) -> None:
+    def _handle(self, signum, frame) -> None:
+        if self.cleaning:
+            print(f"dar-sim: {signal.Signals(signum).name} ignored: stopping the nodes", file=sys.stderr, flush=True)
+        elif self.hit is None:
+            self.hit = signum
+
+    def check(self) -> None:
+        if self.hit is not None and not self.cleaning:
+            raise KeyboardInterrupt
+
+    def restore(self) -> None:
         for sig, h in self._old.items():
             signal.signal(sig, h)
-
-
-def _note_ignored(signum, frame) -> None:
-    print(f"dar-sim: {signal.Signals(signum).name} ignored: stopping the nodes", file=sys.stderr, flush=True)
+        self._old = {}
 
 
 def cpu_times() -> list[int] | None:
@@ -322,14 +339,16 @@ def _raise_if_dead(procs: Sequence[NodeProc], but: NodeProc | None = None) -> No
         raise SessionError(f"node {dead[0].name} exited with code {dead[0].code}:\n{dead[0].tail()}")
 
 
-def _start_recorded_first(procs: Sequence[NodeProc], env: dict, timeout_s: float = 180.0) -> None:
+def _start_recorded_first(procs: Sequence[NodeProc], env: dict, timeout_s: float = 180.0, *,
+                          check=lambda: None) -> None:
     """Start the recorder and the graph, wait until the recorder has matched
     the graph's topics, then start the plant side. A reader matches each
     writer on its own schedule, at times seconds after the others (the
     recorder's effort_command 1.3 s late, seen here): a short realtime run
     started at once could end before its commands were recorded, and a
     lockstep run lose its first commands (the plant's start gate counts its
-    own readers only; the recorder's readers are volatile)."""
+    own readers only; the recorder's readers are volatile). ``check`` raises
+    KeyboardInterrupt after a Ctrl-C (:class:`_Interrupts`)."""
     from dar_control.nodes.recorder import matched_topics
     from dar_control.recording import layout as L
 
@@ -338,6 +357,7 @@ def _start_recorded_first(procs: Sequence[NodeProc], env: dict, timeout_s: float
     recorder = procs[0]
     first = [p for p in procs if p.name not in _PLANT_SIDE]
     for p in first:
+        check()
         p.start(env)
     deadline = time.monotonic() + timeout_s
     while not graph_topics <= matched_topics(recorder.log.read_text(errors="replace")):
@@ -347,8 +367,10 @@ def _start_recorded_first(procs: Sequence[NodeProc], env: dict, timeout_s: float
                   "starting anyway", file=sys.stderr)
             break
         time.sleep(0.1)                              # a supervisor poll, not a test wait
+        check()
     for p in procs:
         if p.name in _PLANT_SIDE:
+            check()
             p.start(env)
 
 

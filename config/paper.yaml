@@ -10,7 +10,7 @@ robot:
   base1: [-0.08769, -0.0035]           # base of arm 1 (joints q1, q2) [m]
   base2: [0.08769, -0.0035]            # base of arm 2 (joints q3, q4) [m]
   q0: [0.0, 2.6179938779914944, 3.141592653589793, -2.6179938779914944]  # [0, 5pi/6, pi, -5pi/6] rad
-  object_mass: 0.3                     # gripped object [kg], held from the end of phase 1
+  object_mass: 0.3                     # gripped object [kg], held from the start of phase 2 (t = 3 s: the lift)
   object_width: 0.010                  # d1: gripper spacing at pick-up [m]
   # Printed in Table II but used by nothing in the paper; kept for the record.
   unexplained: {zeta: 0.35, d2: 0.147}
@@ -57,7 +57,7 @@ trajectory:
   arc_radius: 0.055
   arc_angle_deg: 45.0                  # "half-quarter of a circle", clockwise over the top
   t_phase1: 2.0                        # phase 1 motion: grippers to the pick points
-  t_grasp: 1.0                         # hold while grasping; object attached at its start
+  t_grasp: 1.0                         # hold while grasping; the arms take the weight at its end (phase 2 start)
   t_phase2: 2.0                        # phase 2 motion: object along the arc
   t_hold: 5.0                          # final hold: the faults' transients decay
 

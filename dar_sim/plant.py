@@ -4,7 +4,8 @@
 
 * friction (eq. 13-15): B(z) z = b |z|^μ z with z = D^η q (Caputo), the
   viscoelastic term computed as z = I^{1−η} q̇;
-* the gripped object (mass m, held from the end of phase 1): each gripper
+* the gripped object (mass m, held from ``attach_time``: the start of phase 2,
+  i.e. the end of the grasp hold, 3 s in the paper scenario): each gripper
   carries m/2 as a point mass, J^T F = −(m/2) J_i^T (p̈_i + g ŷ) — exact for
   that model and energy-consistent (DESIGN §3);
 * a bounded disturbance D(t) = A sin(2π f t) per joint;

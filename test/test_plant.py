@@ -107,3 +107,19 @@ def test_bad_inputs_are_named():
     with pytest.raises(DomainError, match="dt"):
         p.step(np.zeros(4), dt=-1e-3)
     np.testing.assert_array_equal(p.q, SCN["robot"]["q0"])   # nothing moved
+
+
+def test_the_scenario_attaches_the_object_when_phase2_starts():
+    """Docs and code agree (docs/paper_readings.md, 'object'): the arms take the
+    object's weight at the end of the grasp hold, t = 3 s, not at the end of phase 1."""
+    from dar_sim.scenario import build_scenario
+
+    scn = build_scenario()
+    phases = {name: (t0, t1) for name, t0, t1 in scn.trajectory.phases}
+    assert scn.plant_config.attach_time == phases["phase2"][0] == phases["grasp"][1] == 3.0
+    plant = scn.make_plant()
+    for _ in range(2999):
+        plant.step(np.zeros(4))
+    assert not plant.holding
+    plant.step(np.zeros(4))
+    assert plant.holding

@@ -15,7 +15,7 @@ setup(
         (f"share/{PACKAGE}/config", glob("config/*.yaml")),
         (f"share/{PACKAGE}/launch", glob("launch/*.launch.py")),
     ],
-    package_data={"dar_control": ["config/*.yaml"]},
+    package_data={"dar_control": ["config/*.yaml", "fastdds_udp_loopback.xml"]},
     include_package_data=True,
     python_requires=">=3.10",
     install_requires=[

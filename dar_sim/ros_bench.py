@@ -51,6 +51,7 @@ def _run_members(members: list[list[str]], result_path: Path, timeout_s: float,
     a freshly leased domain, or in ``env``'s (a graph already running)."""
     import contextlib
 
+    from dar_control.dds import apply_transport
     from dar_control.nodes.common import DomainLease, ros_env_vars
     with contextlib.ExitStack() as stack:
         logs = stack.enter_context(tempfile.TemporaryDirectory(prefix="dar_bench_"))
@@ -58,6 +59,7 @@ def _run_members(members: list[list[str]], result_path: Path, timeout_s: float,
             lease = stack.enter_context(DomainLease())
             env = ros_env_vars(lease.domain_id)
         env = {**env, "ROS_LOG_DIR": logs}
+        apply_transport(env)           # the sessions' DDS transport (DAR_DDS_TRANSPORT; dar_control/dds.py)
         procs = [subprocess.Popen([sys.executable, str(HERE), *m], env=env, stdin=subprocess.DEVNULL,
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
                  for m in members]

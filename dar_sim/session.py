@@ -32,6 +32,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+from dar_control.dds import apply_transport
 from dar_control.errors import DarError
 from dar_control.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
 
@@ -137,6 +138,9 @@ def session_env(base: dict | None = None) -> tuple[dict, object | None]:
     if sys.prefix not in parts:
         env["AMENT_PREFIX_PATH"] = os.pathsep.join([sys.prefix, *parts])
     env.setdefault("PYTHONUNBUFFERED", "1")
+    # the loop's data over UDP loopback unless the user names a profile or
+    # DAR_DDS_TRANSPORT=shm: an SHM reader that stalls stalls its writers (dar_control/dds.py)
+    apply_transport(env)
     return env, lease
 
 
@@ -199,8 +203,11 @@ def node_commands(options: RunOptions, mode: str, record_dir: Path, config: dict
 
 def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | Path | None = None, *,
                 plant: str = "sim", progress: bool = True, timeout_s: float | None = None,
-                rt_priority: int = DEFAULT_PRIORITY) -> dict:
+                rt_priority: int = DEFAULT_PRIORITY, on_poll=None) -> dict:
     """Run one session; returns {'bag': path, 'wall_time_s', 'codes': {node: exit code}}.
+
+    ``on_poll(procs)``, if given, is called at every supervisor poll (0.2 s)
+    once the plant side runs, with the NodeProcs (a soak's monitor: RSS, CPU).
 
     ``plant='myrio-emulator'`` replaces the plant node by the myRIO bridge and
     the emulator over a pty pair; that loop runs on wall-clock time, so the
@@ -243,6 +250,8 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
                 raise SessionError(f"the scenario did not finish within {budget:.0f} s:\n{plant_proc.tail()}")
             if bar is not None:
                 bar.update(_sim_time(plant_proc.log) - bar.n)
+            if on_poll is not None:
+                on_poll(procs)
             time.sleep(0.2)                          # a supervisor poll, not a test wait
             intr.check()
         if status is None and plant_proc.code != 0:

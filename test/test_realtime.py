@@ -97,3 +97,55 @@ def test_cpus_awake_spins_one_idle_class_process_per_cpu_and_never_outlives_its_
     out = subprocess.run([sys.executable, "-c", ORPHAN], capture_output=True, text=True, timeout=60)
     assert out.returncode == 0, out.stderr
     assert _gone(int(out.stdout.split()[0])), "the spinner outlived its parent"
+
+
+# ------------------------------------------- the loop's DDS transport (issue 13)
+def _dds_threads(pid):
+    """Fast DDS receive threads of a process: {'shm': [ports], 'udp': [ports]} (thread names dds.shm.N / dds.udp.N)."""
+    import re
+
+    out = {"shm": [], "udp": []}
+    for task in os.listdir(f"/proc/{pid}/task"):
+        try:
+            with open(f"/proc/{pid}/task/{task}/comm") as f:
+                m = re.fullmatch(r"dds\.(shm|udp)\.(\d+)", f.read().strip())
+        except OSError:
+            continue
+        if m:
+            out[m.group(1)].append(int(m.group(2)))
+    return out
+
+
+def _udp_ports():
+    """Local ports of the IPv4 UDP sockets (/proc/net/udp)."""
+    with open("/proc/net/udp") as f:
+        return {int(line.split()[1].split(":")[1], 16) for line in f.readlines()[1:]}
+
+
+@pytest.mark.ros
+@pytest.mark.parametrize("transport", ["udp", "shm"])
+def test_session_nodes_carry_the_loop_over_udp_loopback_not_shared_memory(ros_env, transport):
+    """A node started with a session's environment receives its data over UDP
+    (sockets open on its receive threads' ports), with no shared-memory port (whose health check stalls its
+    writers, dar_control/dds.py); DAR_DDS_TRANSPORT=shm, the control case,
+    gives the SHM port back. Discovery is unchanged (LOCALHOST)."""
+    import time
+
+    from dar_sim.ros_bench import HERE
+    from dar_sim.session import session_env
+
+    env, _ = session_env({**ros_env.env, "DAR_DDS_TRANSPORT": transport})
+    p = ros_env.start([sys.executable, str(HERE), "_loop_pub", "--rate", "100", "--executor", "events"],
+                      name=f"pub_{transport}", extra_env={k: v for k, v in env.items() if k not in ros_env.env})
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and len(_dds_threads(p.pid)["udp"]) < 2:   # metatraffic + data
+        assert p.alive(), p.output()
+        time.sleep(0.05)
+    got = _dds_threads(p.pid)
+    with open(f"/proc/{p.pid}/maps") as f:
+        ports_mapped = "fastrtps_port" in f.read()
+    if transport == "udp":
+        assert got["shm"] == [] and not ports_mapped, got
+        assert set(got["udp"]) <= _udp_ports(), got
+    else:
+        assert got["shm"] and ports_mapped, got

@@ -34,3 +34,65 @@ def test_device_priority_stays_in_range():
     assert device_priority(0) == 0
     assert device_priority(97) == 98
     assert device_priority(98) == 98
+
+
+# ---------------------------------------------------------------- DDS transport
+def _env(**extra):
+    return {"ROS_DOMAIN_ID": "7", "PATH": "/usr/bin", **extra}      # a domain given: no lease taken
+
+
+def test_session_env_selects_the_udp_loopback_profile_by_default():
+    from pathlib import Path
+
+    from dar_control.dds import PROFILES_ENV
+    from dar_sim.session import session_env
+
+    env, lease = session_env(_env())
+    assert lease is None
+    path = Path(env[PROFILES_ENV])
+    assert path.is_file() and path.suffix == ".xml"
+    text = path.read_text()
+    assert 'is_default_profile="true"' in text and "<address>127.0.0.1</address>" in text
+    assert env["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "LOCALHOST"      # discovery as before
+
+
+def test_session_env_keeps_the_users_choice():
+    from dar_control.dds import PROFILES_ENV
+    from dar_control.errors import ConfigError
+    from dar_sim.session import session_env
+
+    assert session_env(_env(**{PROFILES_ENV: "/my/profiles.xml"}))[0][PROFILES_ENV] == "/my/profiles.xml"
+    assert PROFILES_ENV not in session_env(_env(DAR_DDS_TRANSPORT="shm"))[0]
+    assert PROFILES_ENV not in session_env(_env(**{PROFILES_ENV: ""}))[0]        # empty: no profile
+    assert session_env(_env(ROS_AUTOMATIC_DISCOVERY_RANGE="SUBNET"))[0]["ROS_AUTOMATIC_DISCOVERY_RANGE"] == "SUBNET"
+    with pytest.raises(ConfigError, match="DAR_DDS_TRANSPORT='tcp'.*allowed"):
+        session_env(_env(DAR_DDS_TRANSPORT="tcp"))
+
+
+@pytest.mark.parametrize("plant", ["sim", "myrio-emulator"])
+def test_run_session_starts_every_node_with_the_profile(plant, tmp_path, monkeypatch):
+    """Every process of a session (recorder, loop nodes, plant side) gets the
+    session's environment, so every participant uses the UDP profile."""
+    from dar_control.dds import PROFILES_ENV, profile_path
+    from dar_sim import session
+
+    started = {}
+
+    def fake_start(self, env):                       # record, start nothing
+        started[self.name] = env
+
+    def fake_start_all(procs, env, **kw):
+        for p in procs:
+            p.start(env)
+        raise session.SessionError("stopped by the test after start")
+
+    monkeypatch.delenv(PROFILES_ENV, raising=False)
+    monkeypatch.delenv("DAR_DDS_TRANSPORT", raising=False)
+    monkeypatch.setenv("ROS_DOMAIN_ID", "7")
+    monkeypatch.setattr(session.NodeProc, "start", fake_start)
+    monkeypatch.setattr(session, "_start_recorded_first", fake_start_all)
+    with pytest.raises(session.SessionError, match="stopped by the test"):
+        session.run_session(RunOptions(duration=0.5), "realtime", tmp_path / "bag", plant=plant, progress=False)
+    want = {n for n, _ in node_commands(RunOptions(duration=0.5), "realtime", tmp_path / "bag", {}, plant)}
+    assert set(started) == want
+    assert {env[PROFILES_ENV] for env in started.values()} == {str(profile_path())}

@@ -16,8 +16,10 @@ of the same scenario (e = q - q_ref in degrees, per joint):
   offline run's over the same path-time window (> 0: worse than offline),
   ``tail_excess_deg`` the same from 1 s after the freeze to the end;
 - ``torque_step_nm``: the largest change of the commanded torque between two
-  samples from the freeze to 1 s after it, and ``offline_step_nm`` the
-  offline run's largest anywhere (the saturation limit is 5 N m).
+  samples from the freeze to 1 s after it, ``offline_step_nm`` the offline
+  run's largest anywhere, ``elsewhere_step_nm`` this run's largest from 1 s
+  after the freeze on (the emulated rig's own chatter: ~2-3 N m; the
+  saturation limit is 5 N m).
 """
 from __future__ import annotations
 
@@ -137,6 +139,8 @@ def freeze_figures(bag: Path, at_s: float, freeze_s: float, offline_run, delay_s
         "tail_excess_deg": excess(t1 + 1.0, np.inf),
         "torque_step_nm": np.abs(np.diff(tau, axis=0)).max(0).round(3).tolist() if len(tau) > 1 else None,
         "offline_step_nm": np.abs(np.diff(offline_run.torque_cmd, axis=0)).max(0).round(3).tolist(),
+        "elsewhere_step_nm": np.abs(np.diff(run.torque_cmd[t > t1 + 1.0], axis=0)).max(0).round(3).tolist()
+        if (t > t1 + 1.0).sum() > 1 else None,
         "longest_state_gap_s": float(np.diff(t).max()),
     }
 

@@ -297,12 +297,13 @@ def test_realtime_session_tracks_phase_one(ros_env, tmp_path):
     assert p.returncode == 0, p.stdout + p.stderr
     if steal > MAX_STEAL:
         pytest.skip(f"the hypervisor took {steal:.0%} of the CPU during the run: no realtime verdict")
+    # a freeze is judged, not excused (issue 13): the loop is stall-safe now, and a
+    # stall after the start (the 334 ms DDS one lost the arms) fails the run
     freeze = plant_freeze_s(tmp_path / "bag")
-    if freeze > 0.1:
-        pytest.skip(f"the plant published nothing for {freeze * 1e3:.0f} ms (a frozen process): no realtime verdict")
     m = json.loads(out.read_text())
-    # offline: 0.07 deg; a start race or a stall gives 10-60 deg (loose for VM stalls)
-    assert max(m["phases"]["phase1"]["max_error_deg"]) < 1.0, m["phases"]["phase1"]
+    # offline: 0.07 deg; a start race or a stall gives 10-60 deg (loose for VM jitter)
+    assert max(m["phases"]["phase1"]["max_error_deg"]) < 1.0, \
+        f"{m['phases']['phase1']} (longest gap between the plant's states {freeze * 1e3:.0f} ms, steal {steal:.0%})"
 
 
 @pytest.mark.parametrize("node, param, value", [("controller", "alpha", "1.5"),
@@ -384,8 +385,8 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
     SCHED_FIFO and the recorder just below them (the session's default);
     at normal priority 0 of 3 runs here met it and 2 diverged
     (docs/hardware_bringup.md §4a). This 2-vCPU VM still stalls now and then:
-    up to three runs, the first that meets it passes; a run with > 0.1 s
-    between recorded states or more than MAX_STEAL steal gives no verdict."""
+    up to three runs, the first that meets it passes; only a run with more
+    than MAX_STEAL steal gives no verdict (a freeze counts as a failed run)."""
     import json
     import shutil
     import subprocess
@@ -411,8 +412,9 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
         if "not permitted" in "".join(f.read_text(errors="replace") for f in (tmp_path / ".rig.logs").glob("*.log")):
             pytest.skip("SCHED_FIFO is not permitted here: the emulated rig runs at normal priority")
         freeze = plant_freeze_s(bag)
-        if m["hypervisor_steal"] > MAX_STEAL or freeze > 0.1:
-            tries.append(f"no verdict: steal {m['hypervisor_steal']:.0%}, longest state gap {freeze * 1e3:.0f} ms")
+        if m["hypervisor_steal"] > MAX_STEAL:      # only steal excuses a run; a freeze is judged (issue 13)
+            tries.append(f"no verdict: steal {m['hypervisor_steal']:.0%} (limit {MAX_STEAL:.0%}), "
+                         f"longest state gap {freeze * 1e3:.0f} ms")
             continue
         off = max(float(np.abs(np.array(m["phases"][ph]["steady_state_error_deg"])
                                - np.array(ref["phases"][ph]["steady_state_error_deg"])).max())

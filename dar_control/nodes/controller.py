@@ -98,6 +98,7 @@ class ControllerNode(Node):
         self.safe = False
         self.reentry = Reentry(self.p["reentry_s"])
         self.held, self.held_ns = None, 0                     # realtime: the point held while the reference is stale
+        self.provisional = False                              # realtime: the last tick held for one tick only
         self.cmd_msg, self.state_msg = ArrayMessage(), ArrayMessage(L.CONTROLLER_FIELDS)
         self.state_rows = np.zeros((len(L.CONTROLLER_FIELDS), N_JOINTS))
         loop = loop_qos(self.lockstep)
@@ -192,21 +193,27 @@ class ControllerNode(Node):
         timeout = self.ref_fresh.timeout_s
         # a gap in the states: this node or the plant stopped, the torque was zero meanwhile
         lost_s = gap_s if self.last_stamp is not None and (gap_s > timeout or self.safe) else 0.0
-        change = lost_s > 0.0
+        change, self.provisional = lost_s > 0.0 or self.provisional, False
         if self.ref_fresh.fresh:
             ref = shift_reference(*self.refs[stamp], (s.stamp_ns - stamp) * 1e-9)
             if self.held is not None:
                 held_s = (s.stamp_ns - self.held_ns) * 1e-9 + timeout
                 self.get_logger().info(f"reference fresh again after {held_s:.3f} s: back onto the path")
                 self.held, change, lost_s = None, True, max(lost_s, held_s)
-        else:
-            if self.held is None:
-                lag = min((s.stamp_ns - stamp) * 1e-9, timeout)
-                q_d = shift_reference(*self.refs[stamp], lag)[0]
-                self.held, self.held_ns = (q_d, np.zeros(N_JOINTS), np.zeros(N_JOINTS)), s.stamp_ns
+        elif self.held is None:
+            lag = min((s.stamp_ns - stamp) * 1e-9, timeout)
+            held = (shift_reference(*self.refs[stamp], lag)[0], np.zeros(N_JOINTS), np.zeros(N_JOINTS))
+            if lost_s > 0.0:
+                # this node was stopped: a reference may be queued behind this state,
+                # so this tick holds without entering the hold; the next one decides
+                # and starts the re-entry again from its state
+                ref, self.provisional = held, True
+            else:
+                self.held, self.held_ns, change = held, s.stamp_ns, True
                 self.get_logger().warning(f"reference stale ({min(self.ref_fresh.age_s(), 1e9):.3f} s old): "
                                           "holding its last point")
-                change = True
+                ref = held
+        else:
             ref = self.held
         if change and self.last_stamp is not None:
             self.reentry.duration_s = min(max(self.p["reentry_s"], lost_s), REENTRY_MAX_S)

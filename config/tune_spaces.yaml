@@ -13,13 +13,15 @@
 
 cost:
   # cost of a trial = mean over the training scenarios of
-  #   w_iae * IAE + w_ise * ISE + w_fault * fault deviation + w_tv * TV + w_sat * saturated share
+  #   w_iae * IAE + w_ise * ISE + w_fault * fault deviation + w_final * final error
+  #   + w_tv * TV + w_sat * saturated share
   # IAE [deg s] and ISE [deg^2 s]: mean over joints of the integral of |e|, e^2 over the run;
   # fault deviation [deg]: max |e| over joints from the first fault onset on, minus the
   #   max |e| before it (what the fault added, >= 0);
+  # final error [deg]: max |e| over joints in the last 1 s of the run (run_metrics' final_max_error_deg);
   # TV [N m / s]: sum over joints of sum_k |T_k - T_k-1|, per second of run;
   # saturated share [-]: fraction of (tick, joint) samples at the torque limit.
-  weights: {iae: 1.0, ise: 0.0, fault: 1.0, tv: 0.1, sat: 10.0}
+  weights: {iae: 1.0, ise: 0.0, fault: 1.0, final: 1.0, tv: 0.1, sat: 10.0}
   abort_error_deg: 30.0        # a run stops (the trial is pruned) once any |e| exceeds this [deg]
 
 controllers:

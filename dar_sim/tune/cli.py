@@ -43,7 +43,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--study-name", default=None, help="study name in the storage (default: dar-tune-<controller>)")
     p.add_argument("--space", default=None, metavar="FILE", help="search spaces YAML (default: config/tune_spaces.yaml)")
     p.add_argument("--weights", default="", metavar="TERM=W,...",
-                   help="override cost weights (terms: iae, ise, fault, tv, sat)")
+                   help="override cost weights (terms: iae, ise, fault, final, tv, sat)")
     p.add_argument("--no-report", action="store_true", help="skip the plot and the held-out comparison")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     return p

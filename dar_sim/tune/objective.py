@@ -23,6 +23,7 @@ from ..sensor import SensorConfig
 from .scenarios import FaultScenario
 
 DEG = 180.0 / math.pi
+FINAL_WINDOW_S = 1.0          # the window of the 'final' term: the last second of the run [s]
 
 
 def controller_config(name: str, data: Mapping[str, Any], dt: float):
@@ -65,8 +66,9 @@ def cost_terms(rec: np.ndarray, q_ref: np.ndarray, dt: float, onset: float | Non
             pre = float(a[:k].max()) if k > 0 else 0.0
             fault = max(float(a[k:].max()) - pre, 0.0)
     tau = rec[fastloop.R_TAU]
+    tail = a[-max(1, int(round(FINAL_WINDOW_S / dt))):]      # run_metrics' final_max_error_deg window
     return {"iae": float(np.mean(a.sum(axis=0)) * dt), "ise": float(np.mean((e * e).sum(axis=0)) * dt),
-            "fault": fault, "tv": float(np.abs(np.diff(tau, axis=0)).sum() / duration),
+            "fault": fault, "final": float(tail.max()), "tv": float(np.abs(np.diff(tau, axis=0)).sum() / duration),
             "sat": float(np.mean(rec[fastloop.R_SAT])), "max_error_deg": float(a.max())}
 
 

@@ -10,8 +10,8 @@ import numpy as np
 
 from ..fastloop import STATUS_NAMES
 
-TERMS = ("cost", "iae", "fault", "tv", "sat", "max_error_deg")
-UNITS = {"cost": "-", "iae": "deg s", "ise": "deg^2 s", "fault": "deg", "tv": "N m/s", "sat": "-",
+TERMS = ("cost", "iae", "fault", "final", "tv", "sat", "max_error_deg")
+UNITS = {"cost": "-", "iae": "deg s", "ise": "deg^2 s", "fault": "deg", "final": "deg", "tv": "N m/s", "sat": "-",
          "max_error_deg": "deg"}
 
 

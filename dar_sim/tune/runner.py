@@ -80,7 +80,7 @@ def finish(cfg: TuneConfig, study, ev: Evaluator, space, info: dict, *, report: 
     summary = {
         "schema": "dar_aifo.tune/1",
         "controller": cfg.controller, "study": cfg.name, "storage": cfg.storage_url,
-        "budget_trials": cfg.trials, "finished_trials": states["COMPLETE"] + states["PRUNED"], "states": states,
+        "budget_trials": cfg.trials, "n_heldout": cfg.n_heldout, "finished_trials": states["COMPLETE"] + states["PRUNED"], "states": states,
         "best_trial": best.number, "best_cost": best.value, "best_params_file": "best.yaml", "best_override": override,
         "default_cost": _default_cost(study), "settings": cfg.fingerprint(), "sampler": cfg.sampler,
         "pruner": cfg.pruner, "weights": ev.weights, "abort_error_deg": space.abort_error_deg,

@@ -1,7 +1,8 @@
 """Fault scenarios for tuning and comparison: the paper's, plus random ones from a seed.
 
 A random scenario holds one or two actuator faults of :mod:`dar_sim.faults`
-(``paper_phi1``, ``loss_of_effectiveness``, ``bias``, ``stuck``) on random
+(any of its ``KINDS``: ``paper_phi1``, ``loss_of_effectiveness``, ``bias``, ``stuck``, ``drift``,
+``locked``) on random
 motors, with random onsets, evolution rates and magnitudes (ranges in
 :data:`RANGES`). Training and held-out sets come from separate streams of
 one seed (``numpy.random.SeedSequence(seed).spawn``), so a held-out
@@ -30,11 +31,19 @@ RANGES = {
     "loss": (0.3, 0.7),                    # loss_of_effectiveness (an abrupt 0.8 loss of a shoulder
                                            # motor mid-path drops the arm past 90 deg whatever the gains)
     "bias_nm": (0.2, 1.5),                 # |bias|, random sign
-    "stuck_s": (0.2, 1.0),                 # a stuck motor frees itself after this long (a motor
+    "stuck_s": (0.2, 1.0),                 # a stuck or locked motor frees itself after this long (one
                                            # stuck for good leaves its joint uncontrollable: no test)
+    "drift_nm_per_s": (0.1, 0.5),          # |slope| of a drift, random sign
+    "drift_s": (1.0, 3.0),                 # a drift lasts this long (then clears)
 }
-#: the magnitude field of each kind (describe() keeps only that one)
-MAGNITUDE = {"paper_phi1": "kappa", "loss_of_effectiveness": "loss", "bias": "bias", "stuck": "until"}
+#: the magnitude field of each kind (summary() prints that one)
+MAGNITUDE = {"paper_phi1": "kappa", "loss_of_effectiveness": "loss", "bias": "bias", "stuck": "until",
+             "drift": "slope", "locked": "until"}
+#: the fields each kind takes besides kind, joint, onset, rate, until
+try:
+    from ..faults import _OWN as OWN_FIELDS
+except ImportError:                       # an older faults.py: the four first kinds
+    OWN_FIELDS = {"paper_phi1": ("kappa",), "loss_of_effectiveness": ("loss",), "bias": ("bias",), "stuck": ()}
 
 
 @dataclass(frozen=True)
@@ -50,15 +59,15 @@ class FaultScenario:
         """The faults as mappings (a --faults YAML list), only the fields of each kind."""
         keep = ("kind", "joint", "onset", "rate")
         return [{k: (None if isinstance(x, float) and math.isinf(x) else x) for k, x in dataclasses.asdict(f).items()
-                 if k in keep or k == MAGNITUDE[f.kind] or (k == "until" and not math.isinf(x))}
+                 if k in keep or k in OWN_FIELDS.get(f.kind, ()) or (k == "until" and not math.isinf(x))}
                 for f in self.faults]
 
     def summary(self) -> str:
         """One line: 'bias 1.31 N m on motor 3 at 1.40 s; ...'."""
-        units = {"kappa": "N m", "loss": "", "bias": "N m", "until": "s"}
+        units = {"kappa": "N m", "loss": "", "bias": "N m", "until": "s", "slope": "N m/s"}
         parts = []
         for f in self.faults:
-            m = MAGNITUDE[f.kind]
+            m = MAGNITUDE.get(f.kind, "until")
             val = getattr(f, m)
             mag = f"until {val:.2f} s" if m == "until" else f"{m} {val:.3g}{(' ' + units[m]) if units[m] else ''}"
             rate = "abrupt" if math.isinf(f.rate) else f"rate {f.rate:.2g}/s"
@@ -82,9 +91,13 @@ def random_faults(rng: np.random.Generator, duration: float) -> tuple[Fault, ...
             kw["loss"] = float(rng.uniform(*RANGES["loss"]))
         elif kind == "bias":
             kw["bias"] = float(rng.choice((-1.0, 1.0)) * rng.uniform(*RANGES["bias_nm"]))
+        elif kind == "drift":
+            kw["slope"] = float(rng.choice((-1.0, 1.0)) * rng.uniform(*RANGES["drift_nm_per_s"]))
         onset = round(onset, 3)
-        if kind == "stuck":
+        if kind in ("stuck", "locked"):
             kw["until"] = round(onset + float(rng.uniform(*RANGES["stuck_s"])), 3)
+        elif kind == "drift":
+            kw["until"] = round(onset + float(rng.uniform(*RANGES["drift_s"])), 3)
         out.append(Fault(kind=kind, joint=int(joint), onset=onset, rate=rate, **kw))
     return tuple(sorted(out, key=lambda f: f.onset))
 

@@ -18,7 +18,7 @@ from dar_control.errors import ConfigError
 from dar_control.params import N_JOINTS, config_dir, deep_update
 
 ENTRY_KEYS = {"low", "high", "log", "per_joint", "int"}
-COST_TERMS = ("iae", "ise", "fault", "tv", "sat")
+COST_TERMS = ("iae", "ise", "fault", "final", "tv", "sat")
 
 
 @dataclass(frozen=True)

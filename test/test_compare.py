@@ -1,0 +1,73 @@
+"""dar-compare: fairness checks (no controller untuned, same budget), the report and its plots."""
+import json
+import math
+
+import pytest
+
+from dar_sim.compare import main as compare_main
+from dar_sim.tune.runner import tune
+from dar_sim.tune.study import TuneConfig
+
+SMALL = dict(trials=2, jobs=1, n_random=1, n_heldout=2, duration=0.6)
+
+
+def _baseline():
+    try:
+        from dar_control import registry
+    except ImportError:
+        return "scheme1-adaptive"
+    return "pd-ctc" if "pd-ctc" in registry.controller_names() else "scheme1-adaptive"
+
+
+@pytest.fixture(scope="module")
+def tuned(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tuned")
+    other = _baseline()
+    for name in ("scheme2-adaptive", other):
+        tune(TuneConfig(name, str(root / name), **SMALL), progress=False, report=False)
+    return root, other
+
+
+def test_untuned_controller_is_refused_or_flagged(tuned, tmp_path, capsys):
+    root, other = tuned
+    ctl = f"scheme2-adaptive,{other},scheme2-robust"
+    assert compare_main(["--tuned", str(root), "--out", str(tmp_path / "a"), "--controllers", ctl]) == 2
+    err = capsys.readouterr().err
+    assert "no controller untuned: ['scheme2-robust'] have no tune result" in err
+    assert compare_main(["--tuned", str(root), "--out", str(tmp_path / "b"), "--controllers", ctl,
+                         "--allow-untuned", "--sensors", "ideal"]) == 0
+    report = (tmp_path / "b" / "report.md").read_text()
+    assert "scheme2-robust (UNTUNED)" in report and "UNTUNED (default gains, not a fair comparison)" in report
+
+
+def test_unequal_budgets_are_refused(tuned, tmp_path, capsys):
+    root, other = tuned
+    import shutil
+
+    mixed = tmp_path / "mixed"
+    shutil.copytree(root / "scheme2-adaptive", mixed / "scheme2-adaptive")
+    tune(TuneConfig(other, str(mixed / other), **{**SMALL, "trials": 3}), progress=False, report=False)
+    assert compare_main(["--tuned", str(mixed), "--out", str(tmp_path / "o"),
+                         "--controllers", f"scheme2-adaptive,{other}"]) == 2
+    assert "unfair comparison" in capsys.readouterr().err
+
+
+def test_report_tables_plots_and_heldout_scenarios(tuned, tmp_path):
+    root, other = tuned
+    out = tmp_path / "cmp"
+    assert compare_main(["--tuned", str(root), "--out", str(out), "--controllers", f"scheme2-adaptive,{other}"]) == 0
+    s = json.loads((out / "compare.json").read_text())
+    assert s["untuned"] == [] and s["budget_trials"] == {"scheme2-adaptive": 2, other: 2}
+    names = [x["name"] for x in s["scenarios"]]
+    assert names == ["paper", "heldout-01", "heldout-02"]
+    train = json.loads((root / "scheme2-adaptive" / "tune.json").read_text())["training_scenarios"]
+    assert not {json.dumps(x["faults"]) for x in train} & {json.dumps(x["faults"]) for x in s["scenarios"][1:]}
+    for sensor in ("ideal", "encoder"):
+        for kind in ("errors", "torques", "uhat"):
+            assert (out / f"{kind}_{sensor}.png").stat().st_size > 10_000
+        agg = s["aggregate"][sensor]["scheme2-adaptive"]["heldout"]
+        assert agg["max |e|"]["n"] == 2 and math.isfinite(agg["max |e|"]["mean"])
+    report = (out / "report.md").read_text()
+    assert "## Sensor: ideal" in report and "## Sensor: encoder" in report
+    assert "wins and loses" in report and "QUOTED, not re-run" in report and "MRAC-SMC" in report
+    assert f"| max \\|e\\| | deg | " in report

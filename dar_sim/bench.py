@@ -315,11 +315,33 @@ def main(argv: list[str] | None = None) -> int:
                    "realtime graph and its bare loop, as a realtime session's; 0 = normal (default: %(default)s)")
     p.add_argument("--no-idle-poll", action="store_true", help="time the realtime on-time pairs with the CPUs "
                    "free to halt (default: kept awake by one SCHED_IDLE spinner per CPU, dar_control.realtime.CpusAwake)")
+    p.add_argument("--transports", action="store_true", help="only the DDS transport comparison: ring laps/s, "
+                   "bare-loop latency and lockstep steps/s over UDP loopback (the sessions' default) and over "
+                   "shared memory, in --pairs interleaved pairs (bench_transports)")
+    p.add_argument("--realtime-sessions", type=int, default=None, metavar="N", help="only N consecutive realtime "
+                   "sessions judged as issue 13 asks (dar_sim.rt_bench: max gap after the first torque, max |e| "
+                   "before the grasp against offline, steal); with --session-duration, --plant, --transport, "
+                   "--freeze-recorder")
+    p.add_argument("--session-duration", type=float, default=30.0, metavar="S",
+                   help="--realtime-sessions: simulated seconds each (default: %(default)s)")
+    p.add_argument("--plant", choices=("sim", "myrio-emulator"), default="sim", help="--realtime-sessions: the plant")
+    p.add_argument("--transport", choices=("udp", "shm"), default=None,
+                   help="--realtime-sessions: the loop's DDS transport (default: the sessions', udp)")
+    p.add_argument("--freeze-recorder", type=float, default=0.0, metavar="S", help="--realtime-sessions: the "
+                   "stall reproduction, SIGSTOP the recorder S seconds once the plant has run 1 s")
+    p.add_argument("--soak", type=float, default=None, metavar="S", help="only a soak run of S simulated seconds "
+                   "(dar_sim.soak: per-node RSS, CPU per tick per minute, stalls > 10 ms, messages lost)")
+    p.add_argument("--soak-mode", choices=("lockstep", "realtime"), default="lockstep",
+                   help="--soak: the session's mode (default: %(default)s)")
     a = p.parse_args(argv)
+    if a.realtime_sessions is not None or a.soak is not None:
+        return _sessions_main(a)
     figures: dict = {}
     parts = [("offline", bench_offline), ("full-memory GL", bench_full_memory_gl),
              ("controller", lambda: bench_controller(a.ticks))]
-    if not a.no_ros:
+    if a.transports:
+        parts = [("DDS transports", lambda: bench_transports(max(1, a.pairs)))]
+    elif not a.no_ros:
         parts += [("ROS graph", lambda: bench_ros(max(1, a.pairs), a.rt_priority, not a.no_idle_poll)),
                   ("recorder and bridge", bench_optional)]
     for name, fn in parts:
@@ -332,6 +354,64 @@ def main(argv: list[str] | None = None) -> int:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(figures, indent=2))
     return 0
+
+
+def _sessions_main(a: argparse.Namespace) -> int:
+    """``--realtime-sessions N`` or ``--soak S``: print per-session lines and a JSON summary."""
+    if a.realtime_sessions is not None:
+        from . import rt_bench
+
+        if a.realtime_sessions < 1:
+            print(f"dar-bench: error: --realtime-sessions {a.realtime_sessions} must be at least 1", file=sys.stderr)
+            return 2
+        rows = rt_bench.realtime_sessions(a.realtime_sessions, a.session_duration, a.plant, None, a.transport,
+                                          a.freeze_recorder, progress=lambda s: print(s, flush=True))
+        out = {"rows": rows, "summary": rt_bench.summary(rows)}
+        print(json.dumps(out["summary"]))
+    else:
+        from . import soak
+
+        if not 1.0 <= a.soak <= 1e5:
+            print(f"dar-bench: error: --soak {a.soak} is outside [1, 100000] s", file=sys.stderr)
+            return 2
+        out = soak.soak(a.soak, a.soak_mode, progress=lambda s: print(s, file=sys.stderr, flush=True))
+        print(json.dumps(out, indent=2))
+    if a.json:
+        Path(a.json).parent.mkdir(parents=True, exist_ok=True)
+        Path(a.json).write_text(json.dumps(out, indent=2))
+    return 0
+
+
+def bench_transports(pairs: int = 3) -> dict:
+    """The ROS baselines and the lockstep graph over UDP loopback (the
+    sessions' transport, dar_control/dds.py) and over shared memory, in
+    ``pairs`` interleaved (udp, shm) pairs; medians. What moving the loop off
+    SHM costs: ``transport_shm_to_udp_lockstep`` is shm / udp steps per second."""
+    from . import ros_bench
+    from .rt_bench import dds_transport
+
+    got: dict[str, dict[str, list]] = {t: {"ring": [], "lat50": [], "lat99": [], "lock": [], "cpu": []}
+                                       for t in ("udp", "shm")}
+    for _ in range(pairs):
+        for t in ("udp", "shm"):
+            with dds_transport(t):
+                got[t]["ring"].append(ros_bench.bare_ring_steps_per_s(steps=3000)["steps_per_s"])
+                loop = ros_bench.bare_loop_on_time_fraction(1000.0)
+                got[t]["lat50"].append(loop.get("latency_p50_us"))
+                got[t]["lat99"].append(loop.get("latency_p99_us"))
+                res = bench_lockstep()
+                got[t]["lock"].append(res["lockstep_steps_per_s"])
+                got[t]["cpu"].append(res.get("lockstep_cpu_us_per_step"))
+    out: dict = {"transport_pairs": pairs}
+    for t, g in got.items():
+        out[f"transport_{t}_ring_laps_per_s"] = _median(g["ring"])
+        out[f"transport_{t}_loop_latency_us_p50"] = _median(g["lat50"])
+        out[f"transport_{t}_loop_latency_us_p99"] = _median(g["lat99"])
+        out[f"transport_{t}_lockstep_steps_per_s"] = _median(g["lock"])
+        out[f"transport_{t}_lockstep_cpu_us_per_step"] = _median(g["cpu"])
+    out["transport_shm_to_udp_lockstep"] = _median([b / a if a and b else None
+                                                    for a, b in zip(got["udp"]["lock"], got["shm"]["lock"])])
+    return out
 
 
 if __name__ == "__main__":

@@ -24,12 +24,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from mcap.reader import make_reader
 from mcap.records import Channel, Chunk
 from mcap.stream_reader import StreamReader
 from rosbags.highlevel import AnyReader
 
 from dar_control.nodes.player import bag_topics
 from dar_control.recording import TruncatedBagWarning, layout, msgdefs, read_messages, read_topic_arrays, recover_bag
+from test_bag_channels import mcap_writer, rosbags_writer
 
 pytestmark = [pytest.mark.ros, pytest.mark.timeout(600)]
 
@@ -163,6 +165,15 @@ def _recovered(bag: Path, get) -> Path:
         return recover_bag(get("killed"), bag).dst
 
 
+def _other_writer(write):
+    """A bag of another writer (test_bag_channels): B's channel after data of A."""
+    def make(bag: Path, _get) -> Path:
+        bag.mkdir()
+        write(bag / "other_0.mcap" if write is mcap_writer else bag / "rb")
+        return bag if write is mcap_writer else bag / "rb"
+    return make
+
+
 MAKERS = {
     "lockstep": lambda bag, _: _dar_sim(bag, "--duration", "0.3"),
     "realtime": lambda bag, _: _dar_sim(bag, "--mode", "realtime", "--duration", "1.0"),
@@ -171,11 +182,21 @@ MAKERS = {
     "recorder, SIGTERM": _sigterm_recorder,
     "killed": _truncated,
     "recovered": _recovered,
+    "mcap Writer": _other_writer(mcap_writer),
+    "rosbags writer": _other_writer(rosbags_writer),
 }
 
 
 def rosbags_view(bag: Path) -> tuple[dict[str, str], dict[str, int]]:
-    """rosbags' topics (with types) and message counts."""
+    """rosbags' topics (with types) and message counts (mcap's reader for a bag without
+    metadata.yaml, which rosbags does not open)."""
+    if not (bag / "metadata.yaml").is_file():
+        with open(_mcap(bag), "rb") as f:
+            reader = make_reader(f)
+            summary = reader.get_summary()
+            types = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+            counts = Counter(c.topic for _, c, _ in reader.iter_messages())
+        return types, {t: counts.get(t, 0) for t in types}
     with AnyReader([bag]) as r:
         types = {c.topic: c.msgtype for c in r.connections}
         counts = Counter(c.topic for c, _, _ in r.messages())
@@ -229,7 +250,19 @@ def _first_difference(got: list[bytes], want: list[bytes]) -> str:
     return f"index {k} of {len(want)} recorded, {len(got)} received"
 
 
-@pytest.mark.parametrize("kind", ["realtime", "realtime, Ctrl-C", "emulated rig", "recorder, SIGTERM"])
+@pytest.mark.parametrize("kind", ["realtime", "realtime, Ctrl-C", "emulated rig"])
+def test_load_run_reads_a_session_bag_with_every_topic(bags, kind):
+    from dar_control.recording.run_io import load_run
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")                          # a Ctrl-C'd run is short of its duration
+        run = load_run(bags(kind))
+    assert run.n_samples > 100
+    for name in ("q", "q_ref", "torque_cmd", "torque_applied", "fault"):   # from five different topics
+        assert getattr(run, name) is not None and np.isfinite(getattr(run, name)).any(), name
+
+
+@pytest.mark.parametrize("kind", ["realtime", "realtime, Ctrl-C", "emulated rig", "recorder, SIGTERM",
+                                  "mcap Writer", "rosbags writer"])
 def test_dar_play_publishes_every_message_of_every_topic(ros_env, bags, kind):
     """The must-show of issue 15: per topic, the subscriber receives as many messages as rosbags
     counts in the bag, with the recorded bytes in the recorded order."""

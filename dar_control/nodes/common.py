@@ -3,75 +3,31 @@
 Everything a node needs besides its core object, so that each node stays a
 thin wrapper (STYLE §6). Parameters are in :mod:`dar_control.nodes.params`.
 
-Topics and QoS
---------------
-All topics are absolute names under ``/dar`` (DESIGN §5); they can still be
-remapped (``--ros-args -r /dar/effort_applied:=/dar/effort_command``).
-State and command topics are RELIABLE, keep-last 10, volatile, for readers
-and writers alike (:data:`STATE_QOS`, :data:`COMMAND_QOS`):
+Topics are absolute names under ``/dar`` (DESIGN §5), still remappable
+(``--ros-args -r /dar/effort_applied:=/dar/effort_command``). QoS, with the
+reasons and the evidence in docs/topics.md "QoS":
 
-- lockstep (DESIGN §6) advances the plant only when the command for the
-  current state arrives; a lost sample stalls or desynchronises the loop, so
-  best effort is not an option;
-- a BEST_EFFORT publisher never reaches a RELIABLE subscriber (the reverse
-  works), so one reliability everywhere avoids silent non-matching;
-- volatile: a late joiner must not act on an old command or state.
+- every topic RELIABLE (lockstep cannot lose a sample, and a best-effort
+  writer never reaches a reliable reader), keep-last 10, VOLATILE (a late
+  joiner must not act on an old command or state);
+- in lockstep the loop's links (joint_states, reference, effort_command,
+  effort_applied, /clock) are TRANSIENT_LOCAL (:func:`loop_qos`), so a sample
+  sent before its reader matched still reaches it; every sample carries its
+  stamp, so history is never taken for a new step;
+- in realtime the loop's readers keep the newest sample only
+  (:data:`LATEST_QOS`): a queued sample is a late one;
+- ``/clock`` is published RELIABLE, keep-last 1 (:data:`CLOCK_PUB_QOS`; the
+  lockstep plant, which drives the planner with it, :data:`LOCKSTEP_QOS`, so
+  no tick is replaced before it is taken); a reliable writer also reaches
+  rclpy's BEST_EFFORT TimeSource, whose profile is :data:`CLOCK_SUB_QOS`.
 
-Lockstep is the exception to the last point (:func:`loop_qos`): the links of
-the loop (joint_states, reference, effort_command, effort_applied and the
-planner's /clock) are TRANSIENT_LOCAL there, readers and writers. Matching is
-per writer-reader pair and asynchronous, so a sample can be sent before the
-reader it is for has matched; volatile, it is lost, and the loop waits for
-it forever (seen at t = 0: the controller's first command went out before
-the fault injector's reader matched it, and the graph hung). Transient-local
-writers hand their history to a reader that matches late, and every sample
-carries its stamp, so nothing old is mistaken for new. A volatile reader
-(the recorder, rclpy's TimeSource, a probe) still matches a transient-local
-writer and just gets no history.
-
-In realtime the loop's readers keep the newest sample only (:data:`LATEST_QOS`,
-``loop_qos(False, reader=True)``; writers stay keep-last 10): a sample that
-waits in a queue is a late one, and acting on it adds its age to the loop's
-delay. Measured through the emulated rig: the bridge took ~870 of the ~985
-efforts/s the fault injector sent, so its keep-last-10 queue stayed full and
-every torque it applied was ~10 ms old; the loop, stable up to ~8 ms of delay
-(``python -m dar_sim.rig --delay-ms 12`` diverges), diverged. With depth 1 a
-reader that falls behind skips to the newest sample instead.
-
-``/clock`` is published RELIABLE, keep-last 1 (:data:`CLOCK_PUB_QOS`; the
-lockstep plant, which drives the planner with it, uses :data:`LOCKSTEP_QOS`:
-a keep-last-1 writer may replace a tick its reader has not taken). rclpy's
-TimeSource (``rclpy/time_source.py``) and rclcpp's ``ClockQoS`` subscribe
-BEST_EFFORT, depth 1; a reliable publisher reaches both. Readers that want
-the clock themselves use :data:`CLOCK_SUB_QOS` (the TimeSource profile).
-
-Executors (measured here, see dar_sim/ros_bench.py)
-------------------------------------------------------
-:func:`run_node` spins ``rclpy.experimental.EventsExecutor`` by default
-(timers, subscriptions, services and sim-time timers verified with rclpy
-7.1.6); ``executor='single'`` or ``DAR_ROS_EXECUTOR=single`` selects the
-SingleThreadedExecutor. The MultiThreadedExecutor is refused (it starves its
-workers in this rclpy, upstream rclpy#1452). EventsExecutor traps in 7.1.6
-(measured here): ``spin()`` (which takes no timeout in this build) and
-``spin_until_future_complete(f, timeout_sec=None)`` dispatch nothing (a
-10 Hz timer fired 0 times in 2 s) while busy-looping, and never return, not
-even after rclpy's own SIGINT handler shut the context down. With a finite
-timeout, ``spin_until_future_complete`` works and returns at once when the
-future completes from another thread, so :func:`spin_until_done` always
-passes one; ``spin_once(timeout_sec=1.0)`` works too. Guard conditions are
-not supported (``RuntimeError: Guard conditions not supported``).
-
-Keep-last 10 is not loss-free: in lockstep at most one sample is in flight,
-but a realtime reader more than 10 samples behind loses the oldest (the bare
-1 kHz loop lost 3-8 % of samples while the machine was loaded), which is what
-a controller wants: the freshest state, not a backlog. Writers keep 10 too
-(keep-last 1000 was tried: no gain, and while it was in place the realtime
-plant stalled 336 ms twice; the same 334-337 ms stalls were later seen with
-10, each at the moment the recorder's readers matched the writers late, so
-the depth was not their cause; the mechanism is not isolated). What a finished node sends
-last must still arrive: every node waits (bounded) for its reliable writers'
-acknowledgements before it exits; without that, a loaded CI machine lost the
-plant's last lockstep state (1 run in 4 under load; 0 in 7 with the wait).
+Executors: :func:`run_node` spins ``rclpy.experimental.EventsExecutor`` by
+default (``executor='single'`` or ``DAR_ROS_EXECUTOR=single``: the
+SingleThreadedExecutor); the MultiThreadedExecutor is refused. The
+EventsExecutor of rclpy 7.1.6 dispatches nothing when spun without a timeout,
+so every spin here passes a finite one (docs/topics.md "Executors"). On exit
+every node waits (bounded) for its reliable writers' acknowledgements, so
+what it sends last arrives.
 """
 from __future__ import annotations
 
@@ -525,7 +481,7 @@ class _StopSignal:
     The handlers stay in place through the clean-up: a second (third...)
     signal, e.g. ``ros2 launch`` passing on the Ctrl-C the terminal already
     sent, is noted on stderr and ignored, so the safe stop, the last writes
-    and the exit code are not cut short (issue 13). SIGHUP, which the kernel
+    and the exit code are not cut short. SIGHUP, which the kernel
     sends when the parent dies (process.die_with_parent), or any stop signal
     once the parent is gone, also arms a deadline: the process ends
     :data:`ORPHAN_DEADLINE_S` after it, cleaned up or not.

@@ -121,11 +121,17 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     res = run_rig(build_scenario(RunOptions(duration=a.duration)), a.filter, a.delay_ms, a.seed, merge=a.merge)
     m = run_metrics(res.run)
+
+    def rounded(xs, nd=3):                  # a figure the run does not define is None
+        return [None if x is None else round(x, nd) for x in xs]
+
     for ph in ("phase1", "phase2"):
-        if ph in m["phases"]:
-            print(f"{ph} steady error [deg]: {np.round(m['phases'][ph]['steady_state_error_deg'], 3).tolist()}")
-    print(f"fault deviation [deg]: {np.round(m['fault_deviation_deg'], 3).tolist()}, "
-          f"torque TV [N m]: {np.round(m['torque_total_variation'], 0).tolist()}")
+        f = m["phases"].get(ph)
+        if f and f.get("steady_window_s"):
+            print(f"{ph} steady max |e| over the last {f['steady_window_s'][1] - f['steady_window_s'][0]:g} s [deg]: "
+                  f"{rounded(f['steady_max_error_deg'])}, residual p-p [deg]: {rounded(f['residual_p2p_deg'])}")
+    print(f"fault deviation [deg]: {rounded(m['fault_deviation_deg'])}, "
+          f"torque TV [N m]: {rounded(m['torque_total_variation'], 0)}")
     return 0
 
 

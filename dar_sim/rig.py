@@ -1,6 +1,6 @@
 """The emulated rig closed in one process, on a simulated clock: no ROS, no pty.
 
-    python -m dar_sim.rig --filter observer --delay-ms 1-8       # one run, prints steady errors
+    python -m dar_sim.rig --filter observer --delay-ms 1-8       # one run, prints steady max |e| per phase
 
 Per 1 ms tick: the host's frames reach the emulated myRIO
 (:class:`~dar_sim.myrio_device.DeviceSession`), the plant advances with the

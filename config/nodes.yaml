@@ -8,10 +8,12 @@ controller:
     params_file: ""                # scenario YAML merged over config/paper.yaml
     controller: scheme2-adaptive   # scheme1|scheme2 - robust|adaptive
     alpha: 0.95                    # fractional order of the surface, (0, 1)
-    adaptation: derivative_integral
-    integral_gain: 1.0
+    adaptation: ""                 # "" = params file's (torque_space); or derivative_integral, ... (ablation)
+    integral_gain: 1.0             # [-] c of the derivative_integral reading only
     torque_limit: [5.0, 5.0, 5.0, 5.0]   # [N m]
-    stale_timeout_s: 0.05          # [s] older inputs -> zero torque
+    stale_timeout_s: 0.05          # [s] older joint states -> zero torque; an older reference is held
+    reentry_s: 0.5                 # [s] shortest re-entry onto the path after a gap in the joint states
+    hold_s: 0.1                    # [s] a held reference comes to rest, and back onto the path, over this
 trajectory_planner:
   ros__parameters:
     mode: lockstep

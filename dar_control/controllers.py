@@ -189,8 +189,11 @@ _READING_CODE = {"none": 0, "derivative": 1, "derivative_integral": 2, "literal"
 _SWITCH_CODE = {name: i for i, name in enumerate(SWITCHINGS)}
 _ARG_NAMES = ("q", "qdot", "q_d", "qdot_d", "qddot_d")
 
+#: Û integrates at most this many nominal periods in one step [-] (a longer step is a gap)
+ADAPT_MAX_STEPS = 5
+
 # Rows of the packed parameter matrix (4 columns, one per joint) ...
-_BETA, _GAMMA, _LAM, _KEPS, _INVUPS, _LIM, _KI, _GADAPT = range(8)
+_BETA, _GAMMA, _LAM, _KEPS, _INVUPS, _LIM, _KI, _GADAPT, _DTA = range(9)
 # ... and of the packed state (8 columns; joint rows use the first 4).
 _S, _SDOT, _UHAT, _TAU, _E, _SAT, _PREV_E, _PREV_W, _WBUF, _DOUT, _DAE, _DRIVE = range(12)
 
@@ -214,7 +217,7 @@ class AifoFtsmc:
         a = config.alpha
         n = N_JOINTS
         self._P = model.P
-        self._par = np.zeros((8, n))
+        self._par = np.zeros((9, n))
         self._par[_BETA] = g.beta
         self._par[_GAMMA] = 0.0 if g.gamma is None else g.gamma
         self._par[_LAM] = 0.0 if g.lam is None else g.lam
@@ -224,6 +227,7 @@ class AifoFtsmc:
         torque = config.adaptation in ("torque_space", "torque_space_plain")
         self._par[_KI] = (config.torque_integral_gain if torque else config.integral_gain) * g.beta
         self._par[_GADAPT] = config.adaptation_gain / g.Upsilon
+        self._par[_DTA] = ADAPT_MAX_STEPS * config.dt
         self._sc = np.array([config.scheme, _READING_CODE[config.adaptation], g.zeta1, g.zeta2, g.epsilon,
                              _SWITCH_CODE[config.switching]], dtype=float)
         # D^alpha e (4 channels) and D^{1-alpha} of [w_dot, s_dot] (8): two fused
@@ -396,7 +400,9 @@ def _surface(par, sc, st, q, qdot, q_d, qdot_d, Ye, Ee, Be, Yw, Ew, Bw, dt, firs
 def _torque(P, par, sc, st, mcg, q, qdot, qddot_d, dt, first):
     """Û update (one reading of eq. 54) and the torque of eq. 22/36 (52/53), saturated.
 
-    While a joint is saturated its Û is not integrated (conditional integration).
+    While a joint is saturated its Û is not integrated (conditional integration);
+    over a step longer than ADAPT_MAX_STEPS periods (a gap: the loop did not
+    run) Û integrates one of that length only, not the drive extrapolated.
     Reading codes: 1-4 integrate Υ⁻¹ M⁻¹ drive, 5 and 7 (torque_space) Γ M drive,
     6 (oracle) leaves Û as handed in.
     """
@@ -405,6 +411,7 @@ def _torque(P, par, sc, st, mcg, q, qdot, qddot_d, dt, first):
     dynamics_terms(P, q, qdot, M, C, G)
     code = sc[1]
     dout = st[_DOUT]
+    dta = min(dt, par[_DTA, 0])
     drive = st[_DRIVE, :n]
     U_hat = st[_UHAT, :n]
     sat = st[_SAT, :n]
@@ -415,9 +422,9 @@ def _torque(P, par, sc, st, mcg, q, qdot, qddot_d, dt, first):
             x1 = M[a, a] * drive[a] + M[a, a + 1] * drive[a + 1]
             x2 = M[a + 1, a] * drive[a] + M[a + 1, a + 1] * drive[a + 1]
             if sat[a] == 0.0:
-                U_hat[a] += dt * par[_GADAPT, a] * x1
+                U_hat[a] += dta * par[_GADAPT, a] * x1
             if sat[a + 1] == 0.0:
-                U_hat[a + 1] += dt * par[_GADAPT, a + 1] * x2
+                U_hat[a + 1] += dta * par[_GADAPT, a + 1] * x2
     elif code != 0.0 and code != 6.0 and not first:
         for i in range(n):
             if code == 1.0:
@@ -433,9 +440,9 @@ def _torque(P, par, sc, st, mcg, q, qdot, qddot_d, dt, first):
             x1 = (m22 * drive[a] - m12 * drive[a + 1]) / det
             x2 = (m11 * drive[a + 1] - m21 * drive[a]) / det
             if sat[a] == 0.0:
-                U_hat[a] += dt * par[_INVUPS, a] * x1
+                U_hat[a] += dta * par[_INVUPS, a] * x1
             if sat[a + 1] == 0.0:
-                U_hat[a + 1] += dt * par[_INVUPS, a + 1] * x2
+                U_hat[a + 1] += dta * par[_INVUPS, a + 1] * x2
     for i in range(n):
         acc = G[i] - U_hat[i]
         for j in range(n):

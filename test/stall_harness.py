@@ -16,8 +16,10 @@ of the same scenario (e = q - q_ref in degrees, per joint):
   offline run's over the same path-time window (> 0: worse than offline),
   ``tail_excess_deg`` the same from 1 s after the freeze to the end;
 - ``torque_step_nm``: the largest change of the commanded torque between two
-  samples from the freeze to 1 s after it, ``offline_step_nm`` the offline
-  run's largest anywhere, ``elsewhere_step_nm`` this run's largest from 1 s
+  samples from the freeze to 1 s after it (the zero torque of the safe state
+  left out: stepping into and out of it is the freeze itself),
+  ``offline_step_nm`` the offline run's largest anywhere,
+  ``elsewhere_step_nm`` this run's largest from 1 s
   after the freeze on (the emulated rig's own chatter: ~2-3 N m; the
   saturation limit is 5 N m).
 """
@@ -26,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -36,6 +39,9 @@ import numpy as np
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from ros_harness import wait_until  # noqa: E402
+
+#: the planner's log line when the loop closes, with its wall-clock stamp [s]
+PATH_STARTS = re.compile(r"\[(\d+\.\d+)\] \[trajectory_planner\]: loop closed: the path starts")
 
 #: the process of each node name (its console script)
 EXES = {"trajectory_planner": "trajectory_planner", "plant": "plant", "controller": "controller",
@@ -86,15 +92,19 @@ def frozen_session(record: Path, node: str | None, freeze_s: float, at_s: float,
                            stderr=subprocess.STDOUT, text=True)
     try:
         planner_log = logs / "trajectory_planner.log"
-        wait_until(lambda: planner_log.exists() and "the path starts" in planner_log.read_text(errors="replace")
-                   or sim.poll() is not None, timeout_s, "the path to start")
-        t_start = time.monotonic()
+
+        def path_start():
+            # the wall time the planner stamped on its log line (the file may show it late)
+            m = planner_log.exists() and PATH_STARTS.search(planner_log.read_text(errors="replace"))
+            return float(m.group(1)) if m else None
+
+        t_start = wait_until(lambda: path_start() or sim.poll() is not None, timeout_s, "the path to start")
         stopped = None
         if node is not None and sim.poll() is None:
             pid = node_pid(sim.pid, node)
-            time.sleep(max(0.0, t_start + at_s - time.monotonic()))     # the schedule of the freeze itself
+            time.sleep(max(0.0, t_start + at_s - time.time()))          # the schedule of the freeze itself
             os.kill(pid, signal.SIGSTOP)
-            stopped = time.monotonic() - t_start
+            stopped = time.time() - t_start
             time.sleep(freeze_s)
             os.kill(pid, signal.SIGCONT)
         out, _ = sim.communicate(timeout=timeout_s)
@@ -132,6 +142,7 @@ def freeze_figures(bag: Path, at_s: float, freeze_s: float, offline_run, delay_s
         return (np.abs(e[mine]).max(0) - np.abs(e_off[theirs]).max(0)).round(3).tolist()
 
     tau = run.torque_cmd[win]
+    tau = tau[np.any(tau != 0.0, axis=1)]      # the safe state's zero torque: the freeze's own steps
     return {
         "fall_deg": np.abs(e[first]).round(3).tolist(),
         "peak_deg": np.abs(e[win]).max(0).round(3).tolist(),

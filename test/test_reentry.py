@@ -53,3 +53,35 @@ def test_not_started_passes_the_reference_through_and_bad_duration_is_refused():
     for bad in (0.0, -1.0, float("nan"), float("inf")):
         with pytest.raises(DomainError, match="duration_s"):
             Reentry(bad)
+
+
+def test_from_a_reference_with_its_acceleration_stays_c2():
+    """Started from the reference followed last (position, velocity and
+    acceleration), the new reference equals it at the start and the path at T."""
+    r = Reentry(T)
+    p0, v0, a0 = np.array([0.1, 0.2, 0.3, 0.4]), np.array([1.0, -0.5, 0.2, 0.0]), np.array([3.0, -2.0, 0.5, 1.0])
+    q_d, qd_d, qdd_d = np.zeros(4), np.full(4, 0.3), np.full(4, -1.0)
+    r.start(T0, p0, v0, q_d, qd_d, a0, qdd_d)
+    p, v, a = r.apply(T0, q_d, qd_d, qdd_d)
+    np.testing.assert_allclose(p, p0, atol=1e-15)
+    np.testing.assert_allclose(v, v0, atol=1e-15)
+    np.testing.assert_allclose(a, a0, atol=1e-12)
+    p, v, a = _at(r, T - 1e-7, q_d, qd_d, qdd_d)
+    np.testing.assert_allclose(p, q_d, atol=1e-9)
+    np.testing.assert_allclose(v, qd_d, atol=1e-6)
+    np.testing.assert_allclose(a, qdd_d, atol=1e-4)
+    h = 1e-5                                # the offset's velocity is its position's derivative
+    (pa, va, _), (pb, vb, _) = _at(r, 0.2 - h), _at(r, 0.2 + h)
+    _, v, a = _at(r, 0.2)
+    np.testing.assert_allclose((pb - pa) / (2 * h), v, rtol=1e-5, atol=1e-7)
+    np.testing.assert_allclose((vb - va) / (2 * h), a, rtol=1e-5, atol=1e-5)
+
+
+def test_remaining_time_counts_down_and_is_zero_when_done():
+    r = Reentry(T)
+    assert r.remaining_s(T0) == 0.0
+    r.start(T0, D0, V0, np.zeros(4), np.zeros(4))
+    assert r.remaining_s(T0) == pytest.approx(T)
+    assert r.remaining_s(T0 + 200_000_000) == pytest.approx(T - 0.2)
+    _at(r, T + 1e-3)                        # applied past its end: over
+    assert not r.active and r.remaining_s(T0 + 200_000_000) == 0.0

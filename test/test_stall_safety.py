@@ -82,9 +82,16 @@ def test_stopped_plant_or_controller_the_arms_fall_and_come_back(ros_env, tmp_pa
 def test_stopped_controller_on_the_emulated_rig_comes_back(ros_env, tmp_path, offline):
     """Through the bridge and the emulator: stale efforts make the bridge
     disable the outputs (the emulator's brakes hold the arms; its own watchdog
-    would after 50 ms too), and the loop resumes when the controller does."""
-    # within 0.1 deg of offline: the emulated rig's own tolerance (test_nodes_graph)
-    figs = _frozen(ros_env, tmp_path, "controller", offline, plant="myrio-emulator", max_excess_deg=0.1)
-    assert max(figs["peak_deg"]) <= 2.0, figs
+    would after 50 ms too), and the loop resumes when the controller does.
+    Braked, the arms stay where they were while the path moves on (at 1 s up
+    to ~60 deg/s: 4-16 deg behind after the freeze, measured); the re-entry
+    must not add more than that lag again."""
+    # within two encoder counts (0.176 deg) of offline's ideal-sensor run, the emulated
+    # rig's own tolerance (test_nodes_graph: 0.07-0.12 deg off without any freeze)
+    figs = _frozen(ros_env, tmp_path, "controller", offline, plant="myrio-emulator",
+                   max_excess_deg=2 * 360.0 / 4096)
+    fall, peak = max(figs["fall_deg"]), max(figs["peak_deg"])
+    assert fall > 2.0, f"no freeze seen: {figs}"
+    assert peak <= 2.0 * fall, figs
     log = (tmp_path / ".bag.logs" / "myrio_bridge.log").read_text()
     assert "Traceback" not in log, log[-2000:]

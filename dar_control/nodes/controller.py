@@ -15,15 +15,20 @@ Stalls (realtime, issue 13; docs/hardware_bringup.md "Stalls"):
 
 - joint states older than ``stale_timeout_s`` (steady clock): zero torque
   (the watchdog), as the myRIO does without commands;
-- a stale reference with fresh joint states: the last point, moved on by
+- a joint state stamped more than ``stale_timeout_s`` before it arrives
+  (a backlog delivered after a stop) is skipped, not answered late;
+- a stale reference (none arrived for ``stale_timeout_s``, or the newest
+  stamped that much before the state) with fresh joint states: the last point, moved on by
   at most ``stale_timeout_s``, is held with q̇_d = q̈_d = 0 (logged once);
+  the reference followed comes to rest there, and back onto the path when
+  it is fresh again, over ``hold_s`` each (or what a re-entry under way has
+  left, if longer), from the reference followed last (C², so e does not step);
 - the gap is bridged explicitly, not by ticking the core through it: the
   core sees the true (long) dt of the first state after a gap, and the
   reference it follows is moved onto the measured state and back onto the
   path over ``reentry_s`` (at least the gap's length, at most 2 s) by a
-  quintic (dar_control.reentry), whenever the reference source changes (hold
-  starts, hold ends) or the states resume after a gap longer than
-  ``stale_timeout_s`` (this node or the plant stopped). e = ė = 0 at the
+  quintic (dar_control.reentry) when the states resume after a gap longer
+  than ``stale_timeout_s`` (this node or the plant stopped). e = ė = 0 at the
   re-entry, so nothing winds up (Û, the SOE memories and ∫ e see a
   continuous error). Measured offline (300 ms of zero torque at t = 3 s):
   resuming on the path gave 700-940° of error (the core reset: 40-160°); with
@@ -68,6 +73,9 @@ SPECS = SCENARIO_SPECS + (
     ParamSpec("reentry_s", 0.5, "Realtime: shortest time to bring the reference from the measured state back "
               "onto the path after a gap or a change between held and live reference [s]",
               range=(0.05, 5.0), read_only=True),
+    ParamSpec("hold_s", 0.1, "Realtime: time to bring the reference to rest when it goes stale, and back onto the "
+              "path when it is fresh again, the feedback continuous (the lag behind a path moving at v is "
+              "about 0.2 v hold_s) [s]", range=(0.02, 2.0), read_only=True),
 )
 
 #: a re-entry lasts the gap's length, within [reentry_s, this] [s]
@@ -99,6 +107,8 @@ class ControllerNode(Node):
         self.reentry = Reentry(self.p["reentry_s"])
         self.held, self.held_ns = None, 0                     # realtime: the point held while the reference is stale
         self.provisional = False                              # realtime: the last tick held for one tick only
+        self.last_ref = None                                  # realtime: the reference the core followed last
+        self.late_states = 0                                  # realtime: states skipped as too old since the last log
         self.cmd_msg, self.state_msg = ArrayMessage(), ArrayMessage(L.CONTROLLER_FIELDS)
         self.state_rows = np.zeros((len(L.CONTROLLER_FIELDS), N_JOINTS))
         loop = loop_qos(self.lockstep)
@@ -155,6 +165,11 @@ class ControllerNode(Node):
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
             return
+        if not self.lockstep and self.get_clock().now().nanoseconds - s.stamp_ns > self.state_fresh.timeout_s * 1e9:
+            # delivered after a stop (of this node or the plant mid-send): a torque for it would
+            # come too late, and the points around its stamp are gone; the next state re-enters
+            self.late_states += 1
+            return
         self.state_fresh.mark()
         if not self.lockstep or s.stamp_ns in self.refs:
             self.tick(s)
@@ -171,10 +186,12 @@ class ControllerNode(Node):
             if ref is None:
                 return
         tau = self.core.step(s.position, s.velocity, ref[0], ref[1], ref[2], gap_s)
-        self.last_stamp = s.stamp_ns
+        self.last_stamp, self.last_ref = s.stamp_ns, ref
         if self.safe:
-            self.get_logger().info("inputs fresh again: control resumed")
-            self.safe = False
+            late = f" ({self.late_states} joint states older than stale_timeout_s on arrival skipped)" \
+                if self.late_states else ""
+            self.get_logger().info(f"inputs fresh again: control resumed{late}")
+            self.safe, self.late_states = False, 0
         self.cmd_pub.publish(self.cmd_msg.serialized(tau))
         last, rows = self.core.last, self.state_rows      # rows refilled in place (np.vstack: 9 us)
         rows[0], rows[1], rows[2], rows[3], rows[4], rows[5] = s.stamp_ns * 1e-9, last.e, last.s, last.U_hat, \
@@ -189,19 +206,26 @@ class ControllerNode(Node):
             if self.last_stamp is not None:
                 self.go_safe("no reference")
             return None
-        stamp = next(reversed(self.refs))
+        # the newest point stamped at or before the state (one stamped after it, such as
+        # the planner's points received while a late state was on its way, only when
+        # there is none): moved on by a few ms, not back by tens
+        stamp = next((k for k in reversed(self.refs) if k <= s.stamp_ns), next(iter(self.refs)))
         timeout = self.ref_fresh.timeout_s
         # a gap in the states: this node or the plant stopped, the torque was zero meanwhile
         lost_s = gap_s if self.last_stamp is not None and (gap_s > timeout or self.safe) else 0.0
-        change, self.provisional = lost_s > 0.0 or self.provisional, False
-        if self.ref_fresh.fresh:
-            ref = shift_reference(*self.refs[stamp], (s.stamp_ns - stamp) * 1e-9)
+        change = from_state = lost_s > 0.0 or self.provisional
+        self.provisional = False
+        behind_s = (s.stamp_ns - stamp) * 1e-9
+        # fresh by arrival and by stamp: after a stop of this node its socket hands
+        # out a backlog of old points, which must not be extrapolated to the state
+        if self.ref_fresh.fresh and behind_s <= timeout:
+            ref = shift_reference(*self.refs[stamp], behind_s)
             if self.held is not None:
                 held_s = (s.stamp_ns - self.held_ns) * 1e-9 + timeout
                 self.get_logger().info(f"reference fresh again after {held_s:.3f} s: back onto the path")
-                self.held, change, lost_s = None, True, max(lost_s, held_s)
+                self.held, change = None, True
         elif self.held is None:
-            lag = min((s.stamp_ns - stamp) * 1e-9, timeout)
+            lag = min(behind_s, timeout)
             held = (shift_reference(*self.refs[stamp], lag)[0], np.zeros(N_JOINTS), np.zeros(N_JOINTS))
             if lost_s > 0.0:
                 # this node was stopped: a reference may be queued behind this state,
@@ -210,14 +234,22 @@ class ControllerNode(Node):
                 ref, self.provisional = held, True
             else:
                 self.held, self.held_ns, change = held, s.stamp_ns, True
-                self.get_logger().warning(f"reference stale ({min(self.ref_fresh.age_s(), 1e9):.3f} s old): "
+                self.get_logger().warning(f"reference stale ({min(max(self.ref_fresh.age_s(), behind_s), 1e9):.3f} s old): "
                                           "holding its last point")
                 ref = held
         else:
             ref = self.held
         if change and self.last_stamp is not None:
-            self.reentry.duration_s = min(max(self.p["reentry_s"], lost_s), REENTRY_MAX_S)
-            self.reentry.start(s.stamp_ns, s.position, s.velocity, ref[0], ref[1])
+            if from_state or self.last_ref is None:
+                self.reentry.duration_s = min(max(self.p["reentry_s"], lost_s), REENTRY_MAX_S)
+                self.reentry.start(s.stamp_ns, s.position, s.velocity, ref[0], ref[1])
+            else:
+                # only the source changed (a hold begun or ended), the feedback continuous: start
+                # from the reference followed last so it stays C² and e does not step (reentry.py),
+                # and take no less time than a re-entry under way had left
+                p, v, a = shift_reference(*self.last_ref, gap_s)
+                self.reentry.duration_s = max(self.p["hold_s"], self.reentry.remaining_s(s.stamp_ns))
+                self.reentry.start(s.stamp_ns, p, v, ref[0], ref[1], a, ref[2])
         return self.reentry.apply(s.stamp_ns, *ref)
 
     def watchdog(self) -> None:

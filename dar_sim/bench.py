@@ -14,6 +14,20 @@ full_memory_gl_step_us_at_1e5
     100 s at 1 kHz.
 offline_real_time_factor
     simulated time / wall time of the default offline scenario.
+offline_loop_overhead_ratio, fast_run_wall_s, kernel_*_s
+    the compiled offline loop (dar_sim.fastloop, what dar-tune and
+    dar-compare run) on the default 10 s scenario against the sum of its
+    kernels' own times, each kernel replaying the run's recorded inputs in a
+    bare compiled loop in the same call (fastloop.loop_overhead; best of
+    ``--loop-repeats`` for every figure). Issue 14 asks <= 1.3.
+tune_evaluations_per_s, tune_trials_per_s, tune_sim_real_time_factor
+    a real dar-tune study (scheme2-adaptive, TPE, the paper's faults + 7
+    random scenarios of 10 s, journal storage in a temporary folder) of
+    ``--tune-trials`` trials on ``--tune-jobs`` worker processes (default 2:
+    this machine's cores), from the workers' start (fork, numba cache load)
+    to the last trial: evaluations (scenario runs; a run stopped at the error
+    limit counts as one) per second of wall time, trials per second and
+    simulated seconds per wall second. A 300-trial tune is up to 2,400 runs.
 lockstep_steps_per_s, bare_ring_steps_per_s, lockstep_cpu_us_per_step
     steps per second of the full node graph in lockstep (4 processes:
     plant, fault injector, controller, planner; from the plant's progress
@@ -130,6 +144,47 @@ def bench_offline() -> dict:
     res = run_offline(scn)
     return {"offline_real_time_factor": scn.duration / res.wall_time_s, "offline_wall_time_s": res.wall_time_s,
             "offline_sim_time_s": scn.duration}
+
+
+def bench_fast_loop(repeats: int = 5) -> dict:
+    """The compiled loop's overhead over its kernels (fastloop.loop_overhead) on the default scenario."""
+    from . import fastloop
+    from .scenario import RunOptions, build_scenario
+
+    return fastloop.loop_overhead(build_scenario(RunOptions()), repeats=repeats)
+
+
+def bench_tune(trials: int = 60, jobs: int = 2, *, n_random: int = 7, duration: float | None = None) -> dict:
+    """Evaluations per second of a real dar-tune study of ``trials`` trials on
+    ``jobs`` worker processes, in a temporary folder (dar_sim.tune.runner.tune;
+    dar-tune's defaults: scheme2-adaptive, the paper's faults + ``n_random``
+    random scenarios of the whole path)."""
+    import tempfile
+
+    from .tune.runner import tune
+    from .tune.study import TuneConfig
+
+    with tempfile.TemporaryDirectory(prefix="dar_bench_tune_") as tmp:
+        res = tune(TuneConfig(controller="scheme2-adaptive", out=tmp, trials=trials, jobs=jobs, n_random=n_random,
+                              duration=duration), progress=False, report=False)
+    run = res["run"]
+    wall = run["wall_s"]
+    return {"tune_evaluations_per_s": run["new_runs"] / wall, "tune_trials_per_s": run["new_trials"] / wall,
+            "tune_sim_real_time_factor": run["new_sim_s"] / wall, "tune_wall_s": wall,
+            "tune_trials": run["new_trials"], "tune_runs": run["new_runs"], "tune_pruned": res["states"]["PRUNED"],
+            "tune_jobs": run["jobs"]}
+
+
+#: units of the printed figures (the others are counts or flags)
+UNITS = {"controller_step_us_p50": "us", "controller_step_us_p99": "us", "controller_step_growth_ratio": "-",
+         "full_memory_gl_step_us_at_1e5": "us", "full_memory_gl_bytes_at_1e5": "B", "offline_real_time_factor": "x",
+         "offline_wall_time_s": "s", "offline_sim_time_s": "s", "offline_loop_overhead_ratio": "- (<= 1.3)",
+         "fast_run_wall_s": "s", "fast_real_time_factor": "x", "fast_run_sim_s": "s", "kernel_controller_s": "s",
+         "kernel_plant_s": "s", "kernel_faults_s": "s", "kernel_sensor_s": "s",
+         "tune_evaluations_per_s": "runs/s", "tune_trials_per_s": "trials/s", "tune_sim_real_time_factor": "x",
+         "tune_wall_s": "s", "tune_trials": "trials", "tune_runs": "runs", "tune_pruned": "trials",
+         "tune_jobs": "processes", "lockstep_steps_per_s": "steps/s", "bare_ring_steps_per_s": "laps/s",
+         "lockstep_cpu_us_per_step": "us", "recorder_msgs_per_s": "msg/s"}
 
 
 def _graph(mode: str, seconds: float, rate_hz: float = 1000.0, rt_priority: int = 0):
@@ -333,12 +388,19 @@ def main(argv: list[str] | None = None) -> int:
                    "(dar_sim.soak: per-node RSS, CPU per tick per minute, stalls > 10 ms, messages lost)")
     p.add_argument("--soak-mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="--soak: the session's mode (default: %(default)s)")
+    p.add_argument("--tune-trials", type=int, default=60, metavar="N", help="trials of the tune_evaluations_per_s "
+                   "study (0: skip it) (default: %(default)s)")
+    p.add_argument("--tune-jobs", type=int, default=2, metavar="J", help="its worker processes (default: %(default)s)")
+    p.add_argument("--loop-repeats", type=int, default=5, metavar="R", help="repeats of the "
+                   "offline_loop_overhead_ratio figures, best of R (default: %(default)s)")
     a = p.parse_args(argv)
     if a.realtime_sessions is not None or a.soak is not None:
         return _sessions_main(a)
     figures: dict = {}
-    parts = [("offline", bench_offline), ("full-memory GL", bench_full_memory_gl),
-             ("controller", lambda: bench_controller(a.ticks))]
+    parts = [("offline", bench_offline), ("compiled offline loop", lambda: bench_fast_loop(max(1, a.loop_repeats))),
+             *([("dar-tune study", lambda: bench_tune(a.tune_trials, max(1, a.tune_jobs)))] if a.tune_trials > 0
+               else []),
+             ("full-memory GL", bench_full_memory_gl), ("controller", lambda: bench_controller(a.ticks))]
     if a.transports:
         parts = [("DDS transports", lambda: bench_transports(max(1, a.pairs)))]
     elif not a.no_ros:
@@ -349,7 +411,8 @@ def main(argv: list[str] | None = None) -> int:
         figures.update(fn())
     width = max(map(len, figures))
     for k, val in figures.items():
-        print(f"{k:<{width}}  {val:.4g}" if isinstance(val, float) else f"{k:<{width}}  {val}")
+        unit = f"  {UNITS[k]}" if k in UNITS and val is not None else ""
+        print((f"{k:<{width}}  {val:.4g}" if isinstance(val, float) else f"{k:<{width}}  {val}") + unit)
     if a.json:
         Path(a.json).parent.mkdir(parents=True, exist_ok=True)
         Path(a.json).write_text(json.dumps(figures, indent=2))

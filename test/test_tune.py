@@ -202,3 +202,19 @@ def test_two_workers_share_one_rdb_storage(tmp_path):
     assert 16 <= len(done) <= 18                   # one shared budget (a race may add one per worker)
     workers = {t.user_attrs["worker"] for t in done}
     assert len(workers) == 2, workers
+
+
+def test_every_finished_trial_counts_its_runs(tmp_path):
+    out = tmp_path / "o"
+    res = _tune("--out", str(out), "--trials", "3", "--jobs", "1", "--no-report", *TINY)
+    assert res.returncode == 0, res.stderr
+    assert "runs/s)" in res.stdout
+    done = _finished(_study(str(out / "study.journal")))
+    for t in done:                                 # 2 scenarios of 0.4 s; a pruned trial stops at its first bad run
+        if t.state.name == "COMPLETE":
+            assert t.user_attrs["runs"] == 2 and t.user_attrs["sim_s"] == pytest.approx(0.8)
+        else:
+            assert 1 <= t.user_attrs["runs"] <= 2 and t.user_attrs["sim_s"] < 0.8
+    summary = json.loads((out / "tune.json").read_text())
+    assert summary["runs_total"] == sum(t.user_attrs["runs"] for t in done) == summary["run"]["new_runs"]
+    assert summary["simulated_s_total"] == pytest.approx(sum(t.user_attrs["sim_s"] for t in done))

@@ -83,7 +83,9 @@ def main(argv: list[str] | None = None) -> int:
           + (f"; default gains {res['default_cost']['cost']:.5g}" if res.get("default_cost") and
              res["default_cost"]["cost"] is not None else ""))
     if "wall_s" in run:
-        print(f"this run: {run['new_trials']} trials in {run['wall_s']:.1f} s on {run['jobs']} worker processes")
+        runs = (f" ({run['new_runs']} runs, {run['new_sim_s']:.0f} s simulated, {run['new_runs'] / run['wall_s']:.1f} "
+                "runs/s)" if run.get("new_runs") and run["wall_s"] > 0 else "")
+        print(f"this run: {run['new_trials']} trials in {run['wall_s']:.1f} s on {run['jobs']} worker processes{runs}")
     print(f"best gains: {cfg.out}/best.yaml (dar-sim --controller {cfg.controller} --params {cfg.out}/best.yaml)")
     if "report" in res:
         print(f"report: {res['report']['heldout.md']}, {res['report']['history.png']}")

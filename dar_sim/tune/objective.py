@@ -105,6 +105,8 @@ class Evaluator:
         self.fault_sets = list(scenarios)
         self.weights = dict(weights or {"iae": 1.0, "fault": 1.0})
         self.abort_rad = abort_error_deg / DEG
+        self.runs = 0                  # runs started by :meth:`run` (a stopped run counts)
+        self.sim_s = 0.0               # simulated time of those runs [s] (a stopped run: up to its stop)
 
     @property
     def data(self) -> dict:
@@ -124,6 +126,8 @@ class Evaluator:
         scn = self.scenario(fs, override)
         res = fastloop.run_fast(scn, make_run=make_run, reference=self.ref,
                                 abort_error_rad=self.abort_rad if abort else math.inf)
+        self.runs += 1
+        self.sim_s += res.steps * scn.dt
         if res.status != fastloop.OK:
             return Outcome(None, None, res.status), res
         onset = min((f.onset for f in fs.faults), default=None)

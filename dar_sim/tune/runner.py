@@ -24,7 +24,7 @@ from ..scenario import RunOptions, build_scenario
 from .objective import Evaluator, check_controller
 from .scenarios import scenario_sets
 from .space import default_view, load_space, lookup
-from .study import TuneConfig, count, open_study, run_workers
+from .study import TuneConfig, count, open_study, run_workers, work_done
 
 
 def build_evaluator(cfg: TuneConfig, held_out: bool = False):
@@ -77,10 +77,12 @@ def finish(cfg: TuneConfig, study, ev: Evaluator, space, info: dict, *, report: 
     out = Path(cfg.out)
     _write_best(out / "best.yaml", cfg, best, override, sum(states[s] for s in ("COMPLETE", "PRUNED")))
     train, held = scenario_sets(cfg.seed, cfg.n_random, cfg.n_heldout, ev.base.duration, ev.base.faults)
+    runs_total, sim_total = work_done(study)          # runs and simulated time of every finished trial
     summary = {
         "schema": "dar_aifo.tune/1",
         "controller": cfg.controller, "study": cfg.name, "storage": cfg.storage_url,
         "budget_trials": cfg.trials, "n_heldout": cfg.n_heldout, "finished_trials": states["COMPLETE"] + states["PRUNED"], "states": states,
+        "runs_total": runs_total, "simulated_s_total": sim_total,
         "best_trial": best.number, "best_cost": best.value, "best_params_file": "best.yaml", "best_override": override,
         "default_cost": _default_cost(study), "settings": cfg.fingerprint(), "sampler": cfg.sampler,
         "pruner": cfg.pruner, "weights": ev.weights, "abort_error_deg": space.abort_error_deg,

@@ -185,14 +185,23 @@ def worker(cfg: TuneConfig, index: int, stop, errors) -> None:
                 raise optuna.TrialPruned(f"pruned by the {cfg.pruner} pruner after {step + 1} scenarios")
 
         t0 = time.perf_counter()
+        runs0, sim0 = ev.runs, ev.sim_s
+
+        def counted(trial=trial):
+            # what the trial cost, whatever its end (dar-bench's tune_evaluations_per_s, tune.json's totals)
+            trial.set_user_attr("runs", ev.runs - runs0)
+            trial.set_user_attr("sim_s", ev.sim_s - sim0)
+
         try:
             value, per = ev.evaluate(space.suggest(trial), report=report, should_stop=stop.is_set)
         except Diverged as exc:
             trial.set_user_attr("pruned_because", str(exc))
+            counted()
             study.tell(trial, state=TrialState.PRUNED)
             continue
         except optuna.TrialPruned as exc:
             trial.set_user_attr("pruned_because", str(exc))
+            counted()
             study.tell(trial, state=TrialState.PRUNED)
             continue
         except KeyboardInterrupt:
@@ -203,6 +212,7 @@ def worker(cfg: TuneConfig, index: int, stop, errors) -> None:
             study.tell(trial, state=TrialState.FAIL)
             errors.put(f"trial {trial.number}: {type(exc).__name__}: {exc}")
             continue
+        counted()
         trial.set_user_attr("wall_s", time.perf_counter() - t0)
         trial.set_user_attr("scenarios", per)
         study.tell(trial, value)
@@ -224,6 +234,7 @@ def run_workers(cfg: TuneConfig, *, progress: bool = True) -> dict:
     bar = _bar(cfg, study, progress)
     t0 = time.perf_counter()
     done0 = count(study)
+    runs0, sim0 = work_done(study)
     msgs = []
     try:
         while any(p.is_alive() for p in procs):
@@ -247,7 +258,24 @@ def run_workers(cfg: TuneConfig, *, progress: bool = True) -> dict:
         _update(bar, study)
         bar.close()
     wall = time.perf_counter() - t0
-    return {"jobs": jobs, "wall_s": wall, "new_trials": count(study) - done0, "errors": msgs}
+    runs, sim = work_done(study)
+    return {"jobs": jobs, "wall_s": wall, "new_trials": count(study) - done0, "new_runs": runs - runs0,
+            "new_sim_s": sim - sim0, "errors": msgs}
+
+
+def work_done(study) -> tuple[int, float]:
+    """(runs, simulated seconds) of the study's finished trials (their 'runs', 'sim_s' attributes)."""
+    runs, sim = 0, 0.0
+    for t in study.get_trials(deepcopy=False, states=_states(FINISHED)):
+        runs += int(t.user_attrs.get("runs", 0))
+        sim += float(t.user_attrs.get("sim_s", 0.0))
+    return runs, sim
+
+
+def _states(names):
+    from optuna.trial import TrialState
+
+    return tuple(getattr(TrialState, s) for s in names)
 
 
 def _drain(q, msgs) -> None:

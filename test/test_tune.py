@@ -218,3 +218,5 @@ def test_every_finished_trial_counts_its_runs(tmp_path):
     summary = json.loads((out / "tune.json").read_text())
     assert summary["runs_total"] == sum(t.user_attrs["runs"] for t in done) == summary["run"]["new_runs"]
     assert summary["simulated_s_total"] == pytest.approx(sum(t.user_attrs["sim_s"] for t in done))
+    paper = summary["training_scenarios"][0]
+    assert paper["name"] == "paper" and len(paper["faults"]) >= 2, paper      # the paper's two motor faults

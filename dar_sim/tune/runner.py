@@ -76,7 +76,8 @@ def finish(cfg: TuneConfig, study, ev: Evaluator, space, info: dict, *, report: 
     override = space.suggest(_Fixed(best.params))
     out = Path(cfg.out)
     _write_best(out / "best.yaml", cfg, best, override, sum(states[s] for s in ("COMPLETE", "PRUNED")))
-    train, held = scenario_sets(cfg.seed, cfg.n_random, cfg.n_heldout, ev.base.duration, ev.base.faults)
+    # ev trains on the paper's faults first (its base scenario carries none: each set applies its own)
+    train, held = scenario_sets(cfg.seed, cfg.n_random, cfg.n_heldout, ev.base.duration, ev.fault_sets[0].faults)
     runs_total, sim_total = work_done(study)          # runs and simulated time of every finished trial
     summary = {
         "schema": "dar_aifo.tune/1",

@@ -15,8 +15,9 @@ Stalls (realtime, issue 13; docs/hardware_bringup.md "Stalls"):
 
 - joint states older than ``stale_timeout_s`` (steady clock): zero torque
   (the watchdog), as the myRIO does without commands;
-- a joint state stamped more than ``stale_timeout_s`` before it arrives
-  (a backlog delivered after a stop) is skipped, not answered late;
+- after a stale spell, a joint state stamped more than ``stale_timeout_s``
+  before it arrives (a backlog delivered after a stop) is skipped, not
+  answered late;
 - a stale reference (none arrived for ``stale_timeout_s``, or the newest
   stamped that much before the state) with fresh joint states: the last point, moved on by
   at most ``stale_timeout_s``, is held with q̇_d = q̈_d = 0 (logged once);
@@ -165,9 +166,11 @@ class ControllerNode(Node):
         except MessageRejected as err:
             self.rejects.reject(err.reason, err.detail)
             return
-        if not self.lockstep and self.get_clock().now().nanoseconds - s.stamp_ns > self.state_fresh.timeout_s * 1e9:
-            # delivered after a stop (of this node or the plant mid-send): a torque for it would
-            # come too late, and the points around its stamp are gone; the next state re-enters
+        if (self.safe and not self.lockstep
+                and self.get_clock().now().nanoseconds - s.stamp_ns > self.state_fresh.timeout_s * 1e9):
+            # the backlog after a stop (of this node, or the plant's mid-send): a torque for it
+            # would come too late, and the points around its stamp are gone; the next state
+            # re-enters. Only while safe: the rig's stamps are only as good as its clock sync
             self.late_states += 1
             return
         self.state_fresh.mark()

@@ -8,6 +8,9 @@ where launch is not installed), and like ``dar-sim`` the launch ends when the
 run does: the plant stops itself at the end of the path (or after
 ``duration``) and its exit shuts the launch down, which stops every other
 node with SIGINT (the recorder then finalises the bag).
+Like ``dar-sim`` it sets the loop's DDS profile (UDP on 127.0.0.1,
+``dar_control/dds.py``) unless the environment names one or sets
+``DAR_DDS_TRANSPORT=shm``.
 
 Arguments (the ``dar-sim`` option each stands for in brackets): ``mode``
 (--mode, lockstep | realtime), ``controller`` (--controller), ``faults``
@@ -61,7 +64,7 @@ def generate_launch_description():
 
     from ament_index_python.packages import get_package_share_directory
     from launch import LaunchDescription
-    from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler
+    from launch.actions import DeclareLaunchArgument, EmitEvent, RegisterEventHandler, SetEnvironmentVariable
     from launch.conditions import IfCondition, UnlessCondition
     from launch.event_handlers import OnProcessExit
     from launch.events import Shutdown
@@ -77,6 +80,12 @@ def generate_launch_description():
     arg["faults"] = PythonExpression(["'paper' if '", arg["faults"], "'.lower() == 'true' else '", arg["faults"], "'"])
     actions = [DeclareLaunchArgument(name, default_value=default, description=f"{text} (dar-sim {option})")
                for name, default, text, option in ARGUMENTS]
+    # the loop's DDS data over UDP loopback, as dar-sim's (dar_control/dds.py); a profiles
+    # file of the user's own, or DAR_DDS_TRANSPORT=shm, is kept
+    from dar_control.dds import PROFILES_ENV, apply_transport
+    env = dict(os.environ)
+    if apply_transport(env) == "udp":
+        actions.insert(0, SetEnvironmentVariable(PROFILES_ENV, env[PROFILES_ENV]))
     for spec in NODES:
         node_params = {p: ParameterValue(arg[a], value_type=float if p in FLOAT_PARAMETERS else str)
                        for p, a in spec["parameters"].items()}

@@ -107,7 +107,8 @@ class _Action:
 
 def _stand_ins(monkeypatch):
     names = {"launch": ["LaunchDescription"],
-             "launch.actions": ["DeclareLaunchArgument", "EmitEvent", "RegisterEventHandler"],
+             "launch.actions": ["DeclareLaunchArgument", "EmitEvent", "RegisterEventHandler",
+                                "SetEnvironmentVariable"],
              "launch.conditions": ["IfCondition", "UnlessCondition"],
              "launch.event_handlers": ["OnProcessExit"], "launch.events": ["Shutdown"],
              "launch.substitutions": ["LaunchConfiguration", "PythonExpression"],
@@ -159,3 +160,18 @@ def test_the_plant_exit_shuts_the_launch_down(monkeypatch):
     no_faults = next(p for p in plants if _kind(p.kwargs["condition"]) == "UnlessCondition")
     assert no_faults.kwargs["remappings"] == list(mod.REMAP_NO_FAULTS)
     assert no_faults.kwargs["parameters"][1]["min_subscribers"] == 2
+
+
+@pytest.mark.parametrize("env, expected", [({}, "udp"), ({"DAR_DDS_TRANSPORT": "shm"}, None),
+                                           ({"FASTRTPS_DEFAULT_PROFILES_FILE": "/my/profile.xml"}, None)])
+def test_the_launch_sets_the_loops_dds_profile_as_dar_sim_does(monkeypatch, env, expected):
+    from dar_control.dds import PROFILES_ENV, TRANSPORT_ENV, profile_path
+
+    for k in (PROFILES_ENV, TRANSPORT_ENV):
+        monkeypatch.delenv(k, raising=False)
+    for k, v in env.items():
+        monkeypatch.setenv(k, v)
+    _stand_ins(monkeypatch)
+    actions = launch_module().generate_launch_description().args[0]
+    sets = [a.args for a in actions if _kind(a) == "SetEnvironmentVariable"]
+    assert sets == ([(PROFILES_ENV, str(profile_path()))] if expected == "udp" else [])

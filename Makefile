@@ -9,7 +9,7 @@ STAMP  := $(VENV)/.installed
 export AMENT_PREFIX_PATH := $(abspath $(VENV))
 export ROS_AUTOMATIC_DISCOVERY_RANGE ?= LOCALHOST
 
-.PHONY: sim test bench venv clean
+.PHONY: sim test test-fast bench venv clean
 
 venv: $(STAMP)
 
@@ -24,6 +24,10 @@ sim: $(STAMP)
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -q test $(TEST_ARGS)
+
+# The unit tests only: no rclpy, no host-timed verdict, nothing over ~3 s.
+test-fast: $(STAMP)
+	$(BIN)/python -m pytest -q test -m "not ros and not realtime and not slow" $(TEST_ARGS)
 
 bench: $(STAMP)
 	$(BIN)/dar-bench $(BENCH_ARGS)

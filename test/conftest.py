@@ -2,6 +2,11 @@
 
 - marker ``ros``: tests that need rclpy (in-process nodes or node processes);
   they are skipped, with the reason, when rclpy cannot be imported;
+- marker ``realtime``: tests whose verdict depends on the host's timing;
+- marker ``slow``: tests over ~3 s on this 2-core machine; among ``ros`` tests,
+  where starting a node process alone takes 2-6 s, only those over ~10 s;
+  ``make test-fast`` runs ``-m "not ros and not realtime and not slow"``,
+  ``make test`` runs all;
 - fixture ``ros_env``: a :class:`ros_harness.RosEnv` per test (own leased
   ROS_DOMAIN_ID, LOCALHOST discovery, AMENT_PREFIX_PATH=sys.prefix in
   os.environ and in the subprocess environment); every process and probe it
@@ -25,6 +30,10 @@ except Exception as err:  # ImportError, or a broken LD_LIBRARY_PATH (OSError)
 
 def pytest_configure(config: pytest.Config) -> None:
     config.addinivalue_line("markers", "ros: needs rclpy (ROS 2 Jazzy); skipped if it cannot be imported")
+    config.addinivalue_line("markers", "realtime: runs a realtime session or a wall-clock-timed loop; "
+                            "its verdict depends on the host's timing")
+    config.addinivalue_line("markers", "slow: takes over ~3 s on a 2-core machine (a CLI process, a study, "
+                            "an exhaustive sweep); left out of make test-fast")
 
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:

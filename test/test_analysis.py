@@ -49,11 +49,13 @@ def bags(runs, tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def report(bags, tmp_path_factory):
+    """dar-analyze over both bags, plots included: over 3 s, so the tests using it are marked slow."""
     out = tmp_path_factory.mktemp("rep") / "report"
     assert analyze([str(b) for b in bags] + ["--out", str(out)]) == 0
     return out
 
 
+@pytest.mark.slow
 def test_metrics_json_is_run_metrics_of_the_bag_and_of_the_session(report, bags, runs):
     doc = json.loads((report / "metrics.json").read_text())
     assert doc["schema"] == SCHEMA and len(doc["runs"]) == len(bags)
@@ -65,6 +67,7 @@ def test_metrics_json_is_run_metrics_of_the_bag_and_of_the_session(report, bags,
         assert entry["config"]["alpha"] == a and entry["load_warnings"] == []
 
 
+@pytest.mark.slow
 def test_tables_have_every_joint_phase_and_run(report):
     labels = [f"alpha={a}" for a in ALPHAS]
     rows = list(csv.reader(io.StringIO((report / "metrics.csv").read_text())))
@@ -103,6 +106,7 @@ def _colour_pixels(img: np.ndarray, rgb) -> int:
     return int(np.count_nonzero(np.all(np.abs(img[..., :3] - np.array(rgb)) < 0.06, axis=-1)))
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("stem", plots.FIGURES)
 def test_figures_are_real_pictures(report, stem):
     img = mpimg.imread(report / f"{stem}.png")
@@ -114,6 +118,7 @@ def test_figures_are_real_pictures(report, stem):
     assert drawn > 500, f"{drawn} pixels of the run colours"
 
 
+@pytest.mark.slow
 def test_report_md_puts_tables_and_figures_together(report):
     md = (report / "report.md").read_text()
     assert "## Table V metrics" in md and "Fig. 20" in md and "Figs. 18-19" in md
@@ -141,6 +146,7 @@ def test_bad_arguments(bags, tmp_path, capsys):
     assert "does not exist" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_truncated_bag_warns_and_still_reports(runs, tmp_path, capsys):
     full = write_run(runs[0.95], tmp_path / "full", config=runs[0.95].meta, chunk_size=16 * 1024)
     cut = tmp_path / "cut"
@@ -159,6 +165,7 @@ def test_truncated_bag_warns_and_still_reports(runs, tmp_path, capsys):
         assert (out / f"{stem}.png").stat().st_size > 10_000
 
 
+@pytest.mark.slow
 def test_analysis_never_imports_rclpy(bags, tmp_path):
     code = ("import sys; sys.modules['rclpy'] = None\n"   # any `import rclpy` now raises ImportError
             "from dar_control.analysis.cli import main\n"
@@ -220,6 +227,7 @@ def test_value_labels():
     assert value_label("faults", "/x/y/motor.yaml") == "faults=motor"
 
 
+@pytest.mark.slow
 def test_run_sweep_records_bags_and_reports(tmp_path):
     out = tmp_path / "sweep"
     res = run_sweep("alpha", ["0.9", "0.95"], base=RunOptions(duration=1.0), out_dir=out, workers=2,
@@ -290,6 +298,7 @@ def test_link_health_reads_the_bridge_status_of_active_windows(tmp_path, bags):
         link_health(_status_bag(tmp_path / "d", [msgdefs.float64_multiarray([1.0, 2.0], ["x"])]))
 
 
+@pytest.mark.slow
 def test_report_shows_the_link_of_runs_through_the_bridge(tmp_path, runs):
     """A run recorded through the myRIO bridge gets its link figures in
     metrics.json and report.md, and the link_status figure; others do not."""

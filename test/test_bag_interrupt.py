@@ -177,6 +177,7 @@ def raise_interrupt(run: Run) -> None:
     raise SignalInterrupt(signal.SIGTERM)
 
 
+@pytest.mark.slow
 @pytest.mark.filterwarnings("ignore::ResourceWarning")   # BagWriter() itself interrupted: never closed
 def test_an_exception_at_any_bytecode_keeps_the_counts_equal_to_the_file(tmp_path):
     total = Run(tmp_path / "count", 0, raise_interrupt, opcodes=True)().points

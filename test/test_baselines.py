@@ -229,6 +229,7 @@ def test_itsmc_config_takes_alpha_one_only():
 
 # ----------------------------------------------------------------- lockstep == offline
 @pytest.mark.ros
+@pytest.mark.slow
 @pytest.mark.parametrize("name", BASELINES)
 def test_lockstep_session_of_each_baseline_equals_offline(ros_env, tmp_path, name):
     """`dar-sim --controller NAME` (the lockstep session, every node a process):

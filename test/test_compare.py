@@ -52,6 +52,7 @@ def test_unequal_budgets_are_refused(tuned, tmp_path, capsys):
     assert "unfair comparison" in capsys.readouterr().err
 
 
+@pytest.mark.slow
 def test_report_tables_plots_and_heldout_scenarios(tuned, tmp_path):
     root, other = tuned
     out = tmp_path / "cmp"

@@ -123,6 +123,7 @@ def is_state(m, flag: int = 0, clear: int = 0) -> bool:
 
 
 # ===================================================== emulator, raw host
+@pytest.mark.realtime
 def test_emulator_zeroes_pwm_within_its_watchdog_when_the_host_goes_silent(emulator):
     emu = emulator("--watchdog-ms", "50")
     host = RawHost(emu.link)
@@ -159,6 +160,7 @@ def test_emulator_zeroes_pwm_within_its_watchdog_when_the_host_goes_silent(emula
         host.close()
 
 
+@pytest.mark.realtime
 def test_emulator_survives_garbage_and_corrupted_frames_from_the_host(emulator):
     emu = emulator()
     host = RawHost(emu.link)
@@ -182,6 +184,7 @@ def test_emulator_survives_garbage_and_corrupted_frames_from_the_host(emulator):
         host.close()
 
 
+@pytest.mark.realtime
 def test_emulator_link_file_and_sigusr1_silence(tmp_path):
     link_file = tmp_path / "myrio.path"
     argv = [sys.executable, "-m", "dar_sim.myrio_emulator", "--pty", "--link-file", str(link_file),
@@ -212,6 +215,7 @@ def test_emulator_link_file_and_sigusr1_silence(tmp_path):
 
 
 # ===================================================== ROS-free transport
+@pytest.mark.realtime
 def test_serial_link_reconnects_after_unplug_and_replug(emulator):
     emu = emulator()
     events = []
@@ -293,6 +297,7 @@ def rig(ros_env, tmp_path):
 
 
 @pytest.mark.ros
+@pytest.mark.realtime
 def test_bridge_publishes_drives_and_disables_on_exit(rig):
     rig.start()
     node = rig.bridge(params_file=str(REPO / "config" / "hardware.yaml"))   # bring-up limits 0.5 N m, 30 %
@@ -325,6 +330,7 @@ def test_bridge_publishes_drives_and_disables_on_exit(rig):
 
 
 @pytest.mark.ros
+@pytest.mark.realtime
 def test_bridge_flags_stale_when_the_emulator_goes_silent_and_recovers(rig):
     rig.start()
     rig.bridge()
@@ -345,6 +351,7 @@ def test_bridge_flags_stale_when_the_emulator_goes_silent_and_recovers(rig):
 
 
 @pytest.mark.ros
+@pytest.mark.realtime
 def test_bridge_reconnects_after_unplug_and_replug(rig):
     rig.start()
     rig.bridge()
@@ -361,6 +368,7 @@ def test_bridge_reconnects_after_unplug_and_replug(rig):
 
 
 @pytest.mark.ros
+@pytest.mark.realtime
 def test_bridge_counts_corrupted_bytes_and_never_delivers_them(rig):
     rig.start("--corrupt", "0.002", "--drop", "0.01", "--seed", "3")
     rig.bridge("stale_ms:=200.0")
@@ -390,6 +398,7 @@ def test_every_hardware_yaml_key_is_a_declared_parameter():
 
 
 @pytest.mark.ros
+@pytest.mark.realtime
 def test_bridge_holds_the_outputs_until_its_joint_states_have_their_readers(rig, ros_env):
     """min_subscribers: `enabled` drives only once that many readers listen (the
     session's recorder, controller and fault injector), so no loop runs unrecorded."""

@@ -293,6 +293,8 @@ def test_realtime_planner_holds_the_start_until_torque_reaches_the_plant(ros_env
     wait_until(moved, 30.0, "the path to move after the first applied torque")
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_realtime_session_tracks_phase_one(ros_env, tmp_path):
     """The realtime graph closes the loop like the offline run: no start race
     (path running while the plant is braked), no kernel-loading stall."""
@@ -328,6 +330,7 @@ def test_bad_parameter_stops_start_up(ros_env, node, param, value):
     assert param in p.output()
 
 
+@pytest.mark.slow
 def test_session_records_and_reports(ros_env, tmp_path):
     """`dar-sim` (lockstep session): every node a process, the recording finalised,
     metrics from the bag equal to the offline run's."""
@@ -359,6 +362,8 @@ def console_script(name):
     return str(here) if here.exists() else shutil.which(name)
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_emulated_rig_session_runs_end_to_end_and_again_in_the_same_place(ros_env, tmp_path):
     """`dar-sim --plant myrio-emulator`: emulator behind a real pty, the bridge,
     the graph and the recorder; the bag has the link's status and a closed loop.
@@ -396,6 +401,8 @@ def _steady_gap(m: dict, ref: dict) -> float:
                for ph in ("phase1", "phase2"))
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_realtime_session_steady_figures_match_offline(ros_env, tmp_path):
     """Issue 12: a realtime session on the direct plant (ideal sensor, the
     paper's 10 s scenario) gives phase 1's and the hold's steady max |e| (over
@@ -437,6 +444,8 @@ def test_realtime_session_steady_figures_match_offline(ros_env, tmp_path):
     pytest.fail(f"no run met {REALTIME_STEADY_TOL_DEG} deg: " + "; ".join(tries))
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
     """Issue 5: the session through bridge + emulator over a pty tracks with
     steady max |e| (last 1 s of each phase window) within two encoder counts

@@ -33,7 +33,7 @@ from dar_control.nodes.player import bag_topics
 from dar_control.recording import TruncatedBagWarning, layout, msgdefs, read_messages, read_topic_arrays, recover_bag
 from test_bag_channels import mcap_writer, rosbags_writer
 
-pytestmark = [pytest.mark.ros, pytest.mark.timeout(600)]
+pytestmark = [pytest.mark.ros, pytest.mark.realtime, pytest.mark.slow, pytest.mark.timeout(600)]
 
 
 def _exe(name: str) -> str:

@@ -21,6 +21,7 @@ def _steady(res):
     return np.array([m["phases"][ph]["steady_state_error_deg"] for ph in ("phase1", "phase2")])
 
 
+@pytest.mark.slow
 def test_observer_tracks_like_the_ideal_sensor_through_the_rig(ideal):
     """Through the bridge's observer, with 4-8 ms between a sample and its torque
     (ROS hops and a loaded machine), steady errors within 0.1° of the ideal run."""
@@ -30,6 +31,7 @@ def test_observer_tracks_like_the_ideal_sensor_through_the_rig(ideal):
     assert gap.max() <= 0.1, (gap, ideal)
 
 
+@pytest.mark.slow
 def test_the_lowpass_filter_loses_the_faulted_arm_at_the_same_delay(ideal):
     """Why the observer is the default: the paper's kind of filter (Butterworth,
     4.5 ms group delay at 50 Hz) on the same rig and delay loses arm 2 after the faults."""

@@ -45,6 +45,8 @@ def _log(logs: Path, name: str) -> str:
     return p.read_text(errors="replace") if p.exists() else ""
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_killed_session_leaves_no_node_and_the_last_command_is_zero(ros_env, tmp_path):
     """SIGKILL of ``dar-sim`` mid-run: every node process is gone within 2 s (+
     margin), and the controller sent zero torque on its way out."""
@@ -88,6 +90,7 @@ def test_killed_session_leaves_no_node_and_the_last_command_is_zero(ros_env, tmp
     assert "recorder: wrote" in _log(logs, "recorder")     # the bag finalised within the deadline
 
 
+@pytest.mark.realtime
 def test_ctrl_c_twice_during_start_up_stops_the_session_cleanly(ros_env, tmp_path):
     """Two SIGINTs 50 ms apart to ``dar-sim`` while its nodes are still importing
     (before the plant runs): exit 130 with the usual message, no traceback
@@ -142,6 +145,8 @@ def _signals(procs, seq=SIGNALS_50MS, spacing_s=0.05) -> list[int]:
     return reached
 
 
+@pytest.mark.realtime
+@pytest.mark.slow
 def test_second_and_third_signal_do_not_cut_a_nodes_clean_up_short(ros_env, tmp_path):
     """Every loop node, the myRIO bridge (with the emulator) included, gets SIGINT,
     SIGINT, SIGTERM 50 ms apart while its clean-up is slowed down by a stopped

@@ -25,7 +25,7 @@ import pytest
 
 from stall_harness import freeze_figures, frozen_session
 
-pytestmark = pytest.mark.ros
+pytestmark = [pytest.mark.ros, pytest.mark.realtime, pytest.mark.slow]
 
 FREEZE_S = 0.3
 AT_S = 1.0

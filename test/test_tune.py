@@ -109,6 +109,7 @@ def test_diverged_run_is_pruned_not_raised(data):
     assert cost > 0 and len(per) == 2
 
 
+@pytest.mark.slow
 def test_all_pruned_study_is_a_clear_error(tmp_path):
     p = _space_file(tmp_path, {"gains.scheme2.K": {"low": 1.0, "high": 2.0}}, cost={"abort_error_deg": 1e-4})
     out = tmp_path / "o"
@@ -120,6 +121,7 @@ def test_all_pruned_study_is_a_clear_error(tmp_path):
     assert all("aborted" in t.user_attrs["pruned_because"] for t in trials)
 
 
+@pytest.mark.slow
 def test_result_round_trips_through_params(tmp_path):
     out = tmp_path / "o"
     res = _tune("--out", str(out), "--trials", "4", "--jobs", "1", "--no-report", *TINY)
@@ -156,6 +158,7 @@ def _wait(cond, timeout, what):
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
+@pytest.mark.slow
 def test_sigint_then_rerun_continues_the_same_study(tmp_path):
     out = tmp_path / "o"
     journal = out / "study.journal"
@@ -190,6 +193,7 @@ def test_sigint_then_rerun_continues_the_same_study(tmp_path):
     assert sorted(t.number for t in study.trials) == list(range(len(study.trials)))   # one study, numbers continue
 
 
+@pytest.mark.slow
 def test_two_workers_share_one_rdb_storage(tmp_path):
     url = f"sqlite:///{tmp_path / 'shared.db'}"
     args = ["--storage", url, "--trials", "16", "--jobs", "1", "--no-report", *TINY]
@@ -204,6 +208,7 @@ def test_two_workers_share_one_rdb_storage(tmp_path):
     assert len(workers) == 2, workers
 
 
+@pytest.mark.slow
 def test_every_finished_trial_counts_its_runs(tmp_path):
     out = tmp_path / "o"
     res = _tune("--out", str(out), "--trials", "3", "--jobs", "1", "--no-report", *TINY)

@@ -165,7 +165,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--trials", type=int, default=300, help="--tune: trials per controller (default: %(default)s)")
     p.add_argument("--scenarios", type=int, default=7, help="--tune: random training scenarios (default: %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="--tune: seed (default: %(default)s)")
-    p.add_argument("--duration", type=float, default=None, help="--tune: simulated time per run [s] (default: 10)")
+    p.add_argument("--duration", type=float, default=None,
+                   help="--tune: simulated time per run [s] (default: the whole path, 10 s)")
     p.add_argument("--jobs", type=int, default=0, help="--tune: worker processes (default: every CPU)")
     a = p.parse_args(argv)
     try:

@@ -111,8 +111,8 @@ def open_study(cfg: TuneConfig, space, default_point: dict | None):
     """Create or load the study; check it was made with the same settings."""
     import optuna
 
-    storage = make_storage(cfg.storage_url)
-    study = optuna.create_study(study_name=cfg.name, storage=storage, direction="minimize", load_if_exists=True)
+    study = _retry_first_contact(lambda: optuna.create_study(
+        study_name=cfg.name, storage=make_storage(cfg.storage_url), direction="minimize", load_if_exists=True))
     fp = json.loads(json.dumps(cfg.fingerprint()))
     have = study.user_attrs.get("settings")
     if have is None:
@@ -127,6 +127,22 @@ def open_study(cfg: TuneConfig, space, default_point: dict | None):
                           "use the same options, another --out or --study-name")
     _fail_orphans(study)
     return study
+
+
+def _retry_first_contact(make, attempts: int = 6):
+    """``make()``, again after a short wait when another process is creating the
+    same RDB schema or study at that moment (two workers starting on an empty
+    database: 'table ... already exists', a duplicated study row)."""
+    from optuna.exceptions import DuplicatedStudyError
+    from sqlalchemy.exc import IntegrityError, OperationalError
+
+    for k in range(attempts):
+        try:
+            return make()
+        except (OperationalError, IntegrityError, DuplicatedStudyError):
+            if k == attempts - 1:
+                raise
+            time.sleep(0.2 * (k + 1))
 
 
 def _fail_orphans(study) -> None:

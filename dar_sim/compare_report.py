@@ -59,7 +59,7 @@ def wins_losses(agg: dict, controllers, ref: str = PAPER) -> list[str]:
 
 
 def quoted_table_v() -> list[str]:
-    from dar_control.analysis.table import PAPER_NOTES, PAPER_TABLE_V
+    from dar_control.analysis.table import PAPER_NOTES, PAPER_TABLE_V, row_label
 
     lines = ["| approach (QUOTED, not re-run) | phase | settling [s] q1..q4 | overshoot [deg] | steady error [deg] |",
              "|---|---|---|---|---|"]
@@ -70,7 +70,7 @@ def quoted_table_v() -> list[str]:
                          f"{fmt(row.get('steady_state_error_deg'))} |")
     lines += ["", "Quoted from Tuan & Ha (2024), Table V; the peer rows are the cited papers' numbers, not re-run by "
               "the authors, and their definitions are not stated. Against ours:"]
-    lines += [f"- {v}" for v in PAPER_NOTES.values()]
+    lines += [f"- {row_label(v)}" for v in PAPER_NOTES.values()]      # the metrics' default windows
     return lines
 
 

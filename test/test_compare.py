@@ -72,3 +72,10 @@ def test_report_tables_plots_and_heldout_scenarios(tuned, tmp_path):
     assert "## Sensor: ideal" in report and "## Sensor: encoder" in report
     assert "wins and loses" in report and "QUOTED, not re-run" in report and "MRAC-SMC" in report
     assert f"| max \\|e\\| | deg | " in report
+
+
+def test_the_quoted_table_v_notes_are_filled_in():
+    from dar_sim.compare_report import quoted_table_v
+
+    text = "\n".join(quoted_table_v())
+    assert "{" not in text and "last 1 s of the phase window" in text

@@ -389,7 +389,8 @@ def loop_overhead(scn: Scenario, repeats: int = 3) -> dict:
     kernels alone replaying the run's recorded inputs (controller ticks on the
     recorded measurements, plant steps on the recorded applied torques, fault
     kernel on the recorded commands, encoder model on the true states), each
-    in a bare compiled loop. Best of ``repeats`` for every figure [s].
+    in a bare compiled loop. Best of ``repeats`` for every figure [s], after
+    one pass that is not counted (it compiles the replay kernels).
 
     ``offline_loop_overhead_ratio`` = run time / sum of the kernels' times.
     """
@@ -399,24 +400,25 @@ def loop_overhead(scn: Scenario, repeats: int = 3) -> dict:
     t = np.arange(n) * dt
     ref = scn.trajectory.sample_many(t)
     warm_up(scn)
-    best = dict(run=math.inf, controller=math.inf, plant=math.inf, faults=math.inf, sensor=0.0)
-    for _ in range(repeats):
+    best = dict(run=math.inf, controller=math.inf, plant=math.inf, faults=math.inf, sensor=math.inf)
+    for k in range(repeats + 1):       # pass 0 compiles the replay kernels (a cold numba cache): not counted
         res = run_fast(scn, make_run=False, reference=ref)
-        best["run"] = min(best["run"], res.wall_time_s)
         rec = res.rec
         _, c, _ = _aifo_arrays(scn.make_controller(), dt)
-        best["controller"] = min(best["controller"], _timed(_replay_aifo, c, rec, ref[1], ref[2], ref[0], dt))
+        times = {"run": res.wall_time_s, "controller": _timed(_replay_aifo, c, rec, ref[1], ref[2], ref[0], dt)}
         plant = scn.make_plant()
         pl = (plant._P, math.inf if plant.config.attach_time is None else plant.config.attach_time, plant._fr, dt,
               plant._x, *plant._k, plant._work, plant.MAX_ITER, plant.TOL)
-        best["plant"] = min(best["plant"], _timed(_replay_plant, pl, rec))
+        times["plant"] = _timed(_replay_plant, pl, rec)
         inj = scn.make_injector()
-        best["faults"] = min(best["faults"], _timed(_replay_faults, (inj._table, inj._held, inj._first_onset), t, rec,
-                                                    np.zeros(N_JOINTS), np.zeros(N_JOINTS)))
+        times["faults"] = _timed(_replay_faults, (inj._table, inj._held, inj._first_onset), t, rec,
+                                 np.zeros(N_JOINTS), np.zeros(N_JOINTS))
         if not scn.options.sensor.ideal:
             sens, sst, noise = _sensor_arrays(scn.make_sensor(), n)
-            tsens = _timed(_replay_sensor, (False, sens, sst, noise), rec, np.empty(N_JOINTS), np.empty(N_JOINTS))
-            best["sensor"] = tsens if best["sensor"] == 0.0 else min(best["sensor"], tsens)
+            times["sensor"] = _timed(_replay_sensor, (False, sens, sst, noise), rec, np.empty(N_JOINTS),
+                                     np.empty(N_JOINTS))
+        if k > 0:
+            best = {key: min(best[key], times.get(key, 0.0)) for key in best}
     kernels = best["controller"] + best["plant"] + best["faults"] + best["sensor"]
     return {"offline_loop_overhead_ratio": best["run"] / kernels,
             "fast_run_wall_s": best["run"], "fast_real_time_factor": scn.duration / best["run"],

@@ -115,10 +115,15 @@ def frozen_session(record: Path, node: str | None, freeze_s: float, at_s: float,
     return {"code": sim.returncode, "output": out, "stopped_at_s": stopped, "bag": record, "logs": logs}
 
 
-def freeze_figures(bag: Path, at_s: float, freeze_s: float, offline_run, delay_s: float = 0.0) -> dict:
+def freeze_figures(bag: Path, at_s: float, freeze_s: float, offline_run, delay_s: float = 0.0, *,
+                   locate: bool = False) -> dict:
     """The figures of the module docstring; ``delay_s``: how much later the
     realtime path runs than wall time after the freeze (a stopped planner
-    pauses its path: freeze_s - its max_step_s)."""
+    pauses its path: freeze_s - its max_step_s). ``locate``: take the freeze
+    where the bag has it, the start of its longest gap between answered
+    states if that is over half of ``freeze_s`` (a stopped plant or
+    controller), not at ``at_s`` (the harness's clock, from the planner's log
+    stamp, was 0.8 s off the plant's in some runs)."""
     import warnings
 
     from dar_control.recording.run_io import load_run
@@ -128,6 +133,10 @@ def freeze_figures(bag: Path, at_s: float, freeze_s: float, offline_run, delay_s
         run = load_run(bag)
     e = np.degrees(run.q - run.q_ref)
     t = run.t
+    if locate and len(t) > 1:
+        i = int(np.argmax(np.diff(t)))
+        if t[i + 1] - t[i] > 0.5 * freeze_s:
+            at_s = float(t[i])
     t1 = at_s + freeze_s
     after = t >= t1
     first = int(np.flatnonzero(after)[0])
@@ -179,7 +188,7 @@ def main(argv=None) -> int:
         print(res["output"][-1500:])
     off = run_offline(build_scenario(RunOptions(duration=a.duration))).run
     delay = max(0.0, a.freeze_s - 0.05) if node == "trajectory_planner" else 0.0
-    figs = freeze_figures(out / "bag", a.at, a.freeze_s, off, delay)
+    figs = freeze_figures(out / "bag", a.at, a.freeze_s, off, delay, locate=node in ("plant", "controller"))
     print(json.dumps({"code": res["code"], "stopped_at_s": res["stopped_at_s"], **figs}))
     return 0
 

@@ -54,7 +54,7 @@ def _frozen(ros_env, tmp_path, node, offline, plant="sim", max_excess_deg=MAX_EX
         pytest.skip(f"the hypervisor took {steal:.0%} of the CPU during the run (limit {MAX_STEAL:.0%}): no verdict")
     assert res["stopped_at_s"] is not None and res["stopped_at_s"] < AT_S + 0.1, res
     delay = FREEZE_S - 0.05 if node == "trajectory_planner" else 0.0     # the path paused (planner max_step_s)
-    figs = freeze_figures(tmp_path / "bag", AT_S, FREEZE_S, offline, delay)
+    figs = freeze_figures(tmp_path / "bag", AT_S, FREEZE_S, offline, delay, locate=node != "trajectory_planner")
     print(node, plant, json.dumps(figs))
     assert figs["excess_deg"] is not None and max(figs["excess_deg"]) <= max_excess_deg, figs
     # the emulated rig's torque chatters by ~2-3 N m a sample anyway (its quantised

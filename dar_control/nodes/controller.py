@@ -19,8 +19,9 @@ Stalls (realtime, issue 13; docs/hardware_bringup.md "Stalls"):
   before it arrives (a backlog delivered after a stop) is skipped, not
   answered late;
 - a stale reference (none arrived for ``stale_timeout_s``, or the newest
-  stamped that much before the state) with fresh joint states: the last point, moved on by
-  at most ``stale_timeout_s``, is held with q̇_d = q̈_d = 0 (logged once);
+  stamped that much before the state) with fresh joint states: the last
+  point, moved on by at most ``stale_timeout_s``, is held with
+  q̇_d = q̈_d = 0 (logged once);
   the reference followed comes to rest there, and back onto the path when
   it is fresh again, over ``hold_s`` each (or what a re-entry under way has
   left, if longer), from the reference followed last (C², so e does not step);
@@ -237,8 +238,8 @@ class ControllerNode(Node):
                 ref, self.provisional = held, True
             else:
                 self.held, self.held_ns, change = held, s.stamp_ns, True
-                self.get_logger().warning(f"reference stale ({min(max(self.ref_fresh.age_s(), behind_s), 1e9):.3f} s old): "
-                                          "holding its last point")
+                age_s = min(max(self.ref_fresh.age_s(), behind_s), 1e9)
+                self.get_logger().warning(f"reference stale ({age_s:.3f} s old): holding its last point")
                 ref = held
         else:
             ref = self.held

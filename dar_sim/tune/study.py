@@ -102,9 +102,7 @@ def make_pruner(name: str):
 
 
 def count(study, states=FINISHED) -> int:
-    from optuna.trial import TrialState
-
-    return len(study.get_trials(deepcopy=False, states=tuple(getattr(TrialState, s) for s in states)))
+    return len(study.get_trials(deepcopy=False, states=_states(states)))
 
 
 def open_study(cfg: TuneConfig, space, default_point: dict | None):

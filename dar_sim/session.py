@@ -351,28 +351,41 @@ def _raise_if_dead(procs: Sequence[NodeProc], but: NodeProc | None = None) -> No
 def _start_recorded_first(procs: Sequence[NodeProc], env: dict, timeout_s: float = 180.0, *,
                           check=lambda: None) -> None:
     """Start the recorder and the graph, wait until the recorder has matched
-    the graph's topics, then start the plant side. A reader matches each
+    the graph's topics and their writers have matched their readers (the two
+    sides of a match are seen apart, the writer's a few ms later at times:
+    samples sent before it are lost to the recorder), then start the plant
+    side. A reader matches each
     writer on its own schedule, at times seconds after the others (the
     recorder's effort_command 1.3 s late, seen here): a short realtime run
     started at once could end before its commands were recorded, and a
     lockstep run lose its first commands (the plant's start gate counts its
     own readers only; the recorder's readers are volatile). ``check`` raises
     KeyboardInterrupt after a Ctrl-C (:class:`_Interrupts`)."""
+    from dar_control.nodes.common import publisher_matches
     from dar_control.nodes.recorder import matched_topics
     from dar_control.recording import layout as L
 
-    # what the nodes started first publish
-    graph_topics = {L.REFERENCE, L.EFFORT_COMMAND, L.CONTROLLER_STATE, L.EFFORT_APPLIED, L.FAULT}
+    # what the nodes started first publish, and how many readers each has among them (the recorder's included)
+    readers = {L.REFERENCE: 2, L.EFFORT_COMMAND: 2, L.CONTROLLER_STATE: 1, L.EFFORT_APPLIED: 2, L.FAULT: 1}
     recorder = procs[0]
     first = [p for p in procs if p.name not in _PLANT_SIDE]
     for p in first:
         check()
         p.start(env)
     deadline = time.monotonic() + timeout_s
-    while not graph_topics <= matched_topics(recorder.log.read_text(errors="replace")):
+
+    def unmatched() -> list[str]:
+        """Links whose reader (the recorder's) or writer has not reported the match yet."""
+        late = [f"recorder's {t}" for t in sorted(set(readers) - matched_topics(recorder.log.read_text(errors="replace")))]
+        writers: dict[str, int] = {}
+        for p in first[1:]:
+            writers.update(publisher_matches(p.log.read_text(errors="replace")))
+        return late + [f"publisher {t}" for t, n in sorted(readers.items()) if writers.get(t, 0) < n]
+
+    while late := unmatched():
         _raise_if_dead(first)
         if time.monotonic() > deadline:
-            print(f"dar-sim: warning: the recorder has not matched every topic after {timeout_s:.0f} s; "
+            print(f"dar-sim: warning: not matched after {timeout_s:.0f} s: {', '.join(late)}; "
                   "starting anyway", file=sys.stderr)
             break
         time.sleep(0.1)                              # a supervisor poll, not a test wait

@@ -1,4 +1,4 @@
-"""The session's node command lines: who runs at which SCHED_FIFO priority."""
+"""The session's node command lines (who runs at which SCHED_FIFO priority) and its start-up gate."""
 import re
 
 import pytest
@@ -96,3 +96,56 @@ def test_run_session_starts_every_node_with_the_profile(plant, tmp_path, monkeyp
     want = {n for n, _ in node_commands(RunOptions(duration=0.5), "realtime", tmp_path / "bag", {}, plant)}
     assert set(started) == want
     assert {env[PROFILES_ENV] for env in started.values()} == {str(profile_path())}
+
+
+class _LogProc:
+    """A session process stood in by its log file: start() only notes the order."""
+
+    def __init__(self, name, log, order):
+        self.name, self.log, self.order, self.code = name, log, order, None
+        log.write_text("")
+
+    def start(self, env):
+        self.order.append(self.name)
+
+    def poll(self):
+        return None
+
+
+_RECORDER_MATCHED = "".join(f"[INFO] [recorder]: matched /dar/{t}: 1 publisher(s)\n" for t in
+                            ("reference", "effort_command", "controller_state", "effort_applied", "fault"))
+_WRITERS_MATCHED = {
+    "fault_injector": "publisher /dar/effort_applied matched: 2 subscription(s)\n"
+                      "publisher /dar/fault matched: 1 subscription(s)\n",
+    "controller": "publisher /dar/effort_command matched: 2 subscription(s)\n"
+                  "publisher /dar/controller_state matched: 1 subscription(s)\n",
+    "trajectory_planner": "publisher /dar/reference matched: 2 subscription(s)\n",
+}
+
+
+def _gate(tmp_path, writers, timeout_s):
+    from dar_sim.session import _start_recorded_first
+
+    order = []
+    procs = [_LogProc(n, tmp_path / f"{n}.log", order)
+             for n in ("recorder", "plant", "fault_injector", "controller", "trajectory_planner")]
+    procs[0].log.write_text(_RECORDER_MATCHED)
+    for p in procs[2:]:
+        p.log.write_text(writers.get(p.name, ""))
+    _start_recorded_first(procs, {}, timeout_s=timeout_s)
+    return order
+
+
+def test_the_plant_starts_once_both_sides_of_every_recorded_link_matched(tmp_path, capsys):
+    assert _gate(tmp_path, _WRITERS_MATCHED, 30.0)[-1] == "plant"
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_a_writer_not_yet_matched_holds_the_plant_back(tmp_path, capsys):
+    """The recorder's readers all matched, but the injector's /dar/fault writer
+    has not matched the recorder: samples it sent now would be lost to the bag."""
+    writers = dict(_WRITERS_MATCHED, fault_injector="publisher /dar/effort_applied matched: 2 subscription(s)\n"
+                                                    "publisher /dar/fault matched: 0 subscription(s)\n")
+    assert _gate(tmp_path, writers, 0.3)[-1] == "plant"          # started anyway, after the timeout
+    err = capsys.readouterr().err
+    assert "not matched after 0 s: publisher /dar/fault; starting anyway" in err

@@ -37,6 +37,7 @@ import itertools
 import os
 import signal
 import socket
+import re
 import sys
 import tempfile
 import threading
@@ -49,6 +50,7 @@ import numpy as np
 import rclpy
 from builtin_interfaces.msg import Time
 from rclpy.duration import Duration
+from rclpy.event_handler import PublisherEventCallbacks
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -113,6 +115,22 @@ def recorded_qos(lockstep: bool) -> QoSProfile:
     """QoS of a topic only the recorder reads (controller_state, fault): in
     lockstep deep enough that a recorder falling behind the loop loses nothing."""
     return RECORDED_LOCKSTEP_QOS if lockstep else STATE_QOS
+
+def announced_publisher(node: Any, msg_type: Any, topic: str, qos: QoSProfile) -> Any:
+    """A publisher that logs ``publisher <topic> matched: N subscription(s)``
+    whenever its matches change: a reader's match and the writer's are seen
+    apart, and a writer sends only to readers it has matched, so a session
+    waits on both sides (:func:`publisher_matches`) before the loop runs."""
+    def on_matched(status: Any) -> None:
+        node.get_logger().info(f"publisher {topic} matched: {status.current_count} subscription(s)")
+    return node.create_publisher(msg_type, topic, qos,
+                                 event_callbacks=PublisherEventCallbacks(matched=on_matched))
+
+
+def publisher_matches(log_text: str) -> dict[str, int]:
+    """Each announced publisher's last reported subscription count (:func:`announced_publisher`)."""
+    return {t: int(n) for t, n in re.findall(r"publisher (\S+) matched: (\d+) subscription", log_text)}
+
 
 EXIT_OK, EXIT_ERROR, EXIT_CONFIG = 0, 1, 2
 _INT32_MAX = 2**31 - 1

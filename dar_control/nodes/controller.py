@@ -55,7 +55,8 @@ from dar_control.reentry import Reentry
 from dar_control.recording import layout as L
 from dar_control.trajectory import shift_reference
 
-from .common import MessageRejected, MonotonicStamp, Reason, RejectCounter, loop_qos, recorded_qos, run_node
+from .common import (MessageRejected, MonotonicStamp, Reason, RejectCounter, announced_publisher, loop_qos, recorded_qos,
+                     run_node)
 from .params import ParamSpec, declare_parameters
 from .shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, ArrayMessage, Freshness, RawJointStateReader, realtime_priority,
                      scenario_data)
@@ -114,8 +115,8 @@ class ControllerNode(Node):
         self.cmd_msg, self.state_msg = ArrayMessage(), ArrayMessage(L.CONTROLLER_FIELDS)
         self.state_rows = np.zeros((len(L.CONTROLLER_FIELDS), N_JOINTS))
         loop = loop_qos(self.lockstep)
-        self.cmd_pub = self.create_publisher(Float64MultiArray, L.EFFORT_COMMAND, loop)
-        self.state_pub = self.create_publisher(Float64MultiArray, L.CONTROLLER_STATE, recorded_qos(self.lockstep))
+        self.cmd_pub = announced_publisher(self, Float64MultiArray, L.EFFORT_COMMAND, loop)
+        self.state_pub = announced_publisher(self, Float64MultiArray, L.CONTROLLER_STATE, recorded_qos(self.lockstep))
         # serialized messages, read by fixed offsets (shared.RawJointStateReader)
         self.read_state = RawJointStateReader().read
         self.read_ref = RawJointStateReader(required=("position", "velocity", "effort")).read

@@ -29,7 +29,7 @@ from dar_control.params import RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import PaperTrajectory, PathParams
 
-from .common import STATE_QOS, RejectCounter, loop_qos, run_node
+from .common import STATE_QOS, RejectCounter, announced_publisher, loop_qos, run_node
 from .params import ParamSpec, declare_parameters
 from .shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, JointStateMessage, RawClockReader, realtime_priority,
                      scenario_data)
@@ -63,7 +63,7 @@ class PlannerNode(Node):
         self.last_ns = None
         self.msg = JointStateMessage()
         lockstep = self.p["mode"] == "lockstep"
-        self.pub = self.create_publisher(JointState, L.REFERENCE, loop_qos(lockstep))
+        self.pub = announced_publisher(self, JointState, L.REFERENCE, loop_qos(lockstep))
         self.path_wall_ns = None        # realtime: the wall time the path clock was last advanced to
         self.path_ns = 0                 # realtime: the path's clock, advanced at most max_step_s a tick
         self.max_step_ns = int(round(self.p["max_step_s"] * 1e9))

@@ -24,7 +24,7 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import DarError
-from dar_control.nodes.common import RejectCounter, loop_qos, recorded_qos, run_node
+from dar_control.nodes.common import RejectCounter, announced_publisher, loop_qos, recorded_qos, run_node
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.nodes.shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, ArrayMessage, RawArrayReader,
                                       RawJointStateReader, realtime_priority, scenario_data)
@@ -59,8 +59,8 @@ class FaultInjectorNode(Node):
         self.applied_msg, self.fault_msg = ArrayMessage(), ArrayMessage(L.FAULT_FIELDS)
         self.fault_rows = np.zeros((len(L.FAULT_FIELDS), N_JOINTS))
         loop = loop_qos(self.lockstep)
-        self.applied_pub = self.create_publisher(Float64MultiArray, L.EFFORT_APPLIED, loop)
-        self.fault_pub = self.create_publisher(Float64MultiArray, L.FAULT, recorded_qos(self.lockstep))
+        self.applied_pub = announced_publisher(self, Float64MultiArray, L.EFFORT_APPLIED, loop)
+        self.fault_pub = announced_publisher(self, Float64MultiArray, L.FAULT, recorded_qos(self.lockstep))
         # serialized messages, read by fixed offsets (shared.RawJointStateReader)
         self.read_state = RawJointStateReader().read
         self.read_command = RawArrayReader(N_JOINTS, "effort_command").read

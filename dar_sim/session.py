@@ -241,7 +241,7 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
     cpu0 = None
     intr = _Interrupts()
     try:
-        _start_recorded_first(procs, env, check=intr.check)
+        _start_recorded_first(procs, env, lockstep=mode == "lockstep", check=intr.check)
         t_plant = time.monotonic()                   # the budget is the plant side's: start-up and run
         cpu0 = cpu_times()
         while plant_proc.poll() is None and not _emulated_done(status, scn.duration):
@@ -349,7 +349,7 @@ def _raise_if_dead(procs: Sequence[NodeProc], but: NodeProc | None = None) -> No
 
 
 def _start_recorded_first(procs: Sequence[NodeProc], env: dict, timeout_s: float = 180.0, *,
-                          check=lambda: None) -> None:
+                          lockstep: bool = False, check=lambda: None) -> None:
     """Start the recorder and the graph, wait until the recorder has matched
     the graph's topics and their writers have matched their readers (the two
     sides of a match are seen apart, the writer's a few ms later at times:
@@ -366,7 +366,9 @@ def _start_recorded_first(procs: Sequence[NodeProc], env: dict, timeout_s: float
     from dar_control.recording import layout as L
 
     # what the nodes started first publish, and how many readers each has among them (the recorder's included)
-    readers = {L.REFERENCE: 2, L.EFFORT_COMMAND: 2, L.CONTROLLER_STATE: 1, L.EFFORT_APPLIED: 2, L.FAULT: 1}
+    # (realtime: the planner starts the path on the first applied torque)
+    readers = {L.REFERENCE: 2, L.EFFORT_COMMAND: 2, L.CONTROLLER_STATE: 1, L.EFFORT_APPLIED: 1 if lockstep else 2,
+               L.FAULT: 1}
     recorder = procs[0]
     first = [p for p in procs if p.name not in _PLANT_SIDE]
     for p in first:

@@ -247,6 +247,7 @@ def test_lockstep_session_of_each_baseline_equals_offline(ros_env, tmp_path, nam
                         str(bag), "--metrics-json", str(out), "--no-progress"], env=env, capture_output=True,
                        text=True, timeout=300)
     assert p.returncode == 0, p.stdout + p.stderr
+    assert "not matched" not in p.stderr, p.stderr          # the start-up gate passed, not timed out
     assert json.loads(out.read_text())["config"]["controller"] == name
     run = load_run(bag)
     off = run_offline(build_scenario(RunOptions(controller=name, duration=duration))).run

@@ -475,6 +475,7 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
                             "--record", str(bag), "--metrics-json", str(out), "--no-progress"],
                            env=env, capture_output=True, text=True, timeout=600)
         assert p.returncode == 0, p.stdout + p.stderr
+        assert "not matched" not in p.stderr, p.stderr      # the start-up gate passed, not timed out
         m = json.loads(out.read_text())
         arrays = read_topic_arrays(bag, [L.EFFORT_APPLIED, L.FAULT])
         # the injector publishes both per command (and one more zero torque on exit)

@@ -123,7 +123,7 @@ _WRITERS_MATCHED = {
 }
 
 
-def _gate(tmp_path, writers, timeout_s):
+def _gate(tmp_path, writers, timeout_s, lockstep=False):
     from dar_sim.session import _start_recorded_first
 
     order = []
@@ -132,13 +132,23 @@ def _gate(tmp_path, writers, timeout_s):
     procs[0].log.write_text(_RECORDER_MATCHED)
     for p in procs[2:]:
         p.log.write_text(writers.get(p.name, ""))
-    _start_recorded_first(procs, {}, timeout_s=timeout_s)
+    _start_recorded_first(procs, {}, timeout_s=timeout_s, lockstep=lockstep)
     return order
 
 
 def test_the_plant_starts_once_both_sides_of_every_recorded_link_matched(tmp_path, capsys):
     assert _gate(tmp_path, _WRITERS_MATCHED, 30.0)[-1] == "plant"
     assert "warning" not in capsys.readouterr().err
+
+
+def test_in_lockstep_effort_applied_has_the_recorder_only(tmp_path, capsys):
+    """The planner reads /dar/effort_applied in realtime only (its path starts on the first torque)."""
+    writers = dict(_WRITERS_MATCHED, fault_injector="publisher /dar/effort_applied matched: 1 subscription(s)\n"
+                                                    "publisher /dar/fault matched: 1 subscription(s)\n")
+    assert _gate(tmp_path, writers, 30.0, lockstep=True)[-1] == "plant"
+    assert "warning" not in capsys.readouterr().err
+    _gate(tmp_path, writers, 0.3)
+    assert "not matched after 0 s: publisher /dar/effort_applied" in capsys.readouterr().err
 
 
 def test_a_writer_not_yet_matched_holds_the_plant_back(tmp_path, capsys):

@@ -155,3 +155,49 @@ class TrackingFilter:
         self._v = vp + (h / dt) * r
         self._a = self._a + (2.0 * k / (dt * dt)) * r
         return self._x.copy(), self._v.copy()
+
+
+#: How encoder positions become (q, q̇), on the rig (the myRIO bridge) and in
+#: the simulated encoder: ``observer``: TrackingFilter driven by a model's
+#: acceleration under the torque being applied; ``tracking``: the same filter
+#: without a model; ``lowpass``: Butterworth on q and on the backward
+#: difference, the paper's kind of filter (Sec. 6.2), which lags a moving joint.
+FEEDBACK_FILTERS = ("observer", "tracking", "lowpass")
+
+
+class FeedbackFilter:
+    """Encoder positions -> (q, q̇) by one of :data:`FEEDBACK_FILTERS`.
+
+    ``lowpass``: ``position_cutoff_hz`` / ``velocity_cutoff_hz`` (inf: none);
+    ``tracking`` / ``observer``: ``time_constant_s``; ``observer`` uses
+    ``accel_model(q, q̇, τ) -> q̈`` (the nominal model's forward dynamics)
+    whenever :meth:`step` is given the torque applied over the last step;
+    without a torque (or a model) the step is the model-free tracker's.
+    """
+
+    def __init__(self, n: int, kind: str, dt: float, *, position_cutoff_hz: float = math.inf,
+                 velocity_cutoff_hz: float = math.inf, time_constant_s: float = 0.02, accel_model=None):
+        if kind not in FEEDBACK_FILTERS:
+            raise DomainError(f"feedback filter {kind!r} is unknown; allowed {list(FEEDBACK_FILTERS)}")
+        self.kind = kind
+        self._model = accel_model if kind == "observer" else None
+        self._lp = LowPass(n, position_cutoff_hz, dt)
+        self._vel = VelocityEstimator(n, velocity_cutoff_hz, dt)
+        self._track = TrackingFilter(n, time_constant_s, dt) if kind != "lowpass" else None
+
+    def reset(self) -> None:
+        self._lp.reset()
+        self._vel.reset()
+        if self._track is not None:
+            self._track.reset()
+
+    def step(self, z, dt: float | None = None, torque=None) -> tuple[np.ndarray, np.ndarray]:
+        """(q, q̇) after the measured positions ``z``; ``torque``: the torque
+        applied over the last step (observer only; None: no model this step)."""
+        if self._track is None:
+            qd = self._vel.step(z, dt)
+            return self._lp.step(z), qd
+        accel = None
+        if self._model is not None and torque is not None:
+            accel = self._model(self._track.position, self._track.velocity, torque)
+        return self._track.step(z, dt, accel)

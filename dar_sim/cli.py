@@ -16,12 +16,13 @@ from pathlib import Path
 from dar_control import registry
 from dar_control.controllers import DEFAULT_CONTROLLER, ORACLE_CONTROLLERS
 from dar_control.errors import ConfigError, DarError
+from dar_control.filters import FEEDBACK_FILTERS
 from dar_control.realtime import DEFAULT_PRIORITY, MAX_PRIORITY
 from dar_control.adaptation import READINGS
 
 from .faults import torque_demand_warnings
 from .scenario import RunOptions, build_scenario
-from .sensor import SensorConfig
+from .sensor import SensorConfig, rig_encoder
 
 MODES = ("lockstep", "realtime", "offline")
 
@@ -57,7 +58,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--arc-angle", type=float, default=None, metavar="DEG", help="phase-2 arc angle [deg] (default: 45)")
     p.add_argument("--seed", type=int, default=0, help="random seed (sensor noise) (default: %(default)s)")
     p.add_argument("--encoder", action="store_true",
-                   help="measure through 4096-count encoders with the rig's low-pass filter")
+                   help="measure through 4096-count encoders and the rig's feedback filter (--feedback-filter)")
+    p.add_argument("--feedback-filter", choices=FEEDBACK_FILTERS, default="observer",
+                   help="with --encoder: the myRIO bridge's filter, observer (its default: the nominal model "
+                        "under the commanded torque, 20 ms memory) or tracking (6 ms), or lowpass (the paper's "
+                        "Sec. 6.2 kind: 100 Hz Butterworth on q and its difference) (default: %(default)s)")
     p.add_argument("--metrics-json", default=None, metavar="PATH", help="write the metrics as JSON")
     p.add_argument("--sweep", default=None, metavar="PARAM=V1,V2,...",
                    help="run one session per value (alpha, controller, faults, kappa, ...) and write the "
@@ -67,7 +72,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def options_from_args(a: argparse.Namespace) -> RunOptions:
-    sensor = SensorConfig(counts_per_rev=4096, cutoff_hz=100.0, ideal_velocity=False) if a.encoder else SensorConfig()
+    sensor = rig_encoder(a.feedback_filter) if a.encoder else SensorConfig()
     return RunOptions(controller=a.controller, alpha=a.alpha, faults=a.faults, kappa=a.kappa,
                       duration=a.duration, params=a.params, seed=a.seed, adaptation=a.adaptation,
                       arc_angle_deg=a.arc_angle, sensor=sensor)
@@ -88,6 +93,9 @@ def main(argv: list[str] | None = None) -> int:
         if opts.controller in ORACLE_CONTROLLERS and a.mode != "offline":
             raise ConfigError(f"controller {opts.controller} is simulation-only (handed the true U); "
                               f"allowed with --mode offline, not {a.mode}")
+        if a.encoder and a.mode != "offline":
+            raise ConfigError(f"--encoder is simulated in --mode offline only, not {a.mode} (the plant node publishes "
+                              "the true state; --plant myrio-emulator reads encoder counts through the bridge)")
         scn = build_scenario(opts)
         for line in torque_demand_warnings(scn.faults, scn.data.get("controller", {}).get("torque_limit", [5.0] * 4)):
             print(f"dar-sim: warning: {line}", file=sys.stderr)

@@ -100,9 +100,9 @@ def run_all(controllers, tuned, common, scenarios, sensors, *, allow_untuned: bo
     duration = common["duration_s"] if common else None
     weights = common["weights"] if common else None
     for sensor in sensors:
-        from .sensor import SensorConfig
+        from .sensor import SensorConfig, rig_encoder
 
-        sc = SensorConfig(counts_per_rev=4096, cutoff_hz=100.0, ideal_velocity=False) if sensor == "encoder" else SensorConfig()
+        sc = rig_encoder() if sensor == "encoder" else SensorConfig()
         results[sensor], runs[sensor] = {}, {}
         for name in controllers:
             override = None

@@ -99,7 +99,7 @@ def write_report(summary: dict, runs: dict, out: Path) -> dict:
         lines += [f"**UNTUNED (default gains, not a fair comparison): {', '.join(untuned)}**", ""]
     for sensor in summary["sensors"]:
         agg = summary["aggregate"][sensor]
-        lines += [f"## Sensor: {sensor}" + (" (4096-count encoders, 100 Hz low-pass, velocity by difference)"
+        lines += [f"## Sensor: {sensor}" + (" (4096-count encoders read through the bridge's observer)"
                                             if sensor == "encoder" else " (true state)"), "",
                   f"### Held-out fault scenarios (mean ± sd over {len(held)})", "", *_table(agg, ctl, untuned, "heldout"),
                   "", f"### Where {PAPER} (AIFO-FTSMC) wins and loses on the held-out scenarios", "",

@@ -6,9 +6,11 @@ the very kernels the objects call: ``dar_control.controllers._tick``,
 ``dar_sim.plant._plant_step`` and ``dar_sim.faults._apply`` on the objects'
 own packed arrays. Python builds the objects (validation stays there) and
 hands their arrays over; nothing is re-implemented except the encoder model
-of :class:`~dar_sim.sensor.JointSensor` (quantisation and the Butterworth
-low-pass of :mod:`dar_control.filters`, the same float operations in the
-same order; its noise is drawn in advance from the same generator stream).
+of :class:`~dar_sim.sensor.JointSensor` with the ``lowpass`` filter
+(quantisation and the Butterworth low-pass of :mod:`dar_control.filters`, the
+same float operations in the same order; its noise is drawn in advance from
+the same generator stream); an encoder read through the observer or the
+tracking filter runs in the Python loop.
 test/test_fastloop.py checks the records equal run_offline's to 1e-9 rad.
 
 A run may stop early: ``abort_error_rad`` ends it once any |e| exceeds it
@@ -148,7 +150,7 @@ def _after(k, bad, q, qdot, outs, pl, fl, ref, rec, work, emax):
         rec[5, k, i] = uhat[i]
         rec[6, k, i] = s[i]
         rec[7, k, i] = sat[i]
-        emax = max(emax, abs(q[i] - qr[k, i]))
+        emax = max(emax, abs(x[0, i] - qr[k, i]))               # the arms' true error (RunData.q)
     if t[k] < first_onset:
         for i in range(nj):
             applied[i] = tau[i]
@@ -279,7 +281,8 @@ def supports(scn: Scenario) -> bool:
     """True if ``scn`` runs compiled (else run_fast falls back to run_offline)."""
     ctrl = scn.make_controller()
     ad = ADAPTERS.get(type(ctrl))
-    return ad is not None and ad(ctrl, scn.dt) is not None and scn.plant_config.dt == scn.dt
+    return (ad is not None and ad(ctrl, scn.dt) is not None and scn.plant_config.dt == scn.dt
+            and scn.options.sensor.filter == "lowpass")
 
 
 def run_fast(scn: Scenario, *, make_run: bool = True, abort_error_rad: float = math.inf,
@@ -296,7 +299,8 @@ def run_fast(scn: Scenario, *, make_run: bool = True, abort_error_rad: float = m
     q_ref, qd_ref, qdd_ref = scn.trajectory.sample_many(t) if reference is None else reference
     ctrl = scn.make_controller() if controller is None else controller
     ad = ADAPTERS.get(type(ctrl))
-    packed = ad(ctrl, dt) if ad is not None and scn.plant_config.dt == dt else None
+    packed = ad(ctrl, dt) if ad is not None and scn.plant_config.dt == dt and scn.options.sensor.filter == "lowpass" \
+        else None
     if packed is None:
         return _fallback(scn, make_run)
     loop, c, outs = packed
@@ -320,12 +324,14 @@ def _make_run(scn, ctrl, rec, t, q_ref, qd_ref, qdd_ref) -> RunData:
     from .offline import _lumped_uncertainty
 
     U_true = _lumped_uncertainty(ctrl.model.P, rec[R_QT], rec[R_VT], rec[R_ACC], rec[R_TAU])
-    return RunData(t=t, q=rec[R_Q], qdot=rec[R_QD], q_ref=q_ref, qdot_ref=qd_ref, qddot_ref=qdd_ref,
+    ideal = scn.options.sensor.ideal
+    return RunData(t=t, q=rec[R_QT], qdot=rec[R_VT], q_ref=q_ref, qdot_ref=qd_ref, qddot_ref=qdd_ref,
                    torque_cmd=rec[R_TAU], torque_applied=rec[R_APP], fault=rec[R_ADD],
                    U_hat=rec[R_UHAT], U_true=U_true, s=rec[R_S], saturated=rec[R_SAT],
                    segments=tuple(tuple(p) for p in scn.trajectory.phases),
                    fault_onsets=tuple(sorted({f.onset for f in scn.faults})),
-                   meta=scn.describe())
+                   meta=scn.describe(), q_measured=None if ideal else rec[R_Q],
+                   qdot_measured=None if ideal else rec[R_QD])
 
 
 def _fallback(scn: Scenario, make_run: bool) -> FastResult:
@@ -339,7 +345,9 @@ def _fallback(scn: Scenario, make_run: bool) -> FastResult:
     except DomainError:
         return FastResult(DIVERGED, 0, 0.0, np.zeros((11, 0, N_JOINTS)), None, math.inf)
     r = res.run
-    rec = np.stack([r.q, r.qdot, r.torque_cmd, r.torque_applied, r.fault, r.U_hat, r.s, r.saturated,
+    qm = r.q if r.q_measured is None else r.q_measured
+    vm = r.qdot if r.qdot_measured is None else r.qdot_measured
+    rec = np.stack([qm, vm, r.torque_cmd, r.torque_applied, r.fault, r.U_hat, r.s, r.saturated,
                     r.q, r.qdot, np.zeros_like(r.q)])
     return FastResult(OK, res.steps, res.wall_time_s, rec, r if make_run else None,
                       float(np.max(np.abs(r.q - r.q_ref))))

@@ -2,13 +2,16 @@
 
 One tick k (t_k = k dt), in the order the ROS graph runs it in lockstep:
 
-1. the sensor measures the plant state (q_k, q̇_k);
+1. the sensor measures the plant state (q_k, q̇_k) (its feedback filter given
+   the torque commanded over the last step);
 2. the controller computes T_k from it and the reference point at t_k;
 3. the fault injector turns T_k into the applied torque;
 4. the plant integrates over [t_k, t_k+1] with that torque held.
 
 Every array of :class:`~dar_control.analysis.run.RunData` holds the values
-at t_k (what the ROS topics carry with stamp t_k).
+at t_k (what the ROS topics carry with stamp t_k); ``q`` / ``qdot`` are the
+arms' true state, so the metrics judge the arms, and with a simulated
+encoder what the controller was given is ``q_measured`` / ``qdot_measured``.
 
 The oracle controllers (``scheme{1,2}-oracle``, simulation only) are handed
 the true lumped uncertainty one tick late: Û_k = U_{k−1} = M q̈_{k−1} +
@@ -71,7 +74,7 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
     u_prev, q_k, v_k = np.zeros(N_JOINTS), np.zeros(N_JOINTS), np.zeros(N_JOINTS)
     for k in range(n):
         qt, vt = plant.q, plant.qdot
-        q, qdot = (qt, vt) if ideal else sensor.measure(qt, vt)
+        q, qdot = (qt, vt) if ideal else sensor.measure(qt, vt, torque=tau_rec[k - 1] if k else None)
         q_rec[k] = q
         qd_rec[k] = qdot
         if not ideal:                  # else the true state is what was recorded (copied once below)
@@ -101,12 +104,12 @@ def run_offline(scn: Scenario, *, progress: bool = False) -> OfflineResult:
     if ideal:
         qtrue_rec[:], vtrue_rec[:] = q_rec, qd_rec
     U_true = _lumped_uncertainty(P, qtrue_rec, vtrue_rec, acc_rec, tau_rec)
-    run = RunData(t=t, q=q_rec, qdot=qd_rec, q_ref=q_ref, qdot_ref=qd_ref, qddot_ref=qdd_ref,
+    run = RunData(t=t, q=qtrue_rec, qdot=vtrue_rec, q_ref=q_ref, qdot_ref=qd_ref, qddot_ref=qdd_ref,
                   torque_cmd=tau_rec, torque_applied=app_rec, fault=add_rec,
                   U_hat=uhat_rec, U_true=U_true, s=s_rec, saturated=sat_rec,
                   segments=tuple(tuple(p) for p in scn.trajectory.phases),
                   fault_onsets=tuple(sorted({f.onset for f in scn.faults})),
-                  meta=scn.describe())
+                  meta=scn.describe(), q_measured=None if ideal else q_rec, qdot_measured=None if ideal else qd_rec)
     return OfflineResult(run=run, wall_time_s=wall, steps=n)
 
 

@@ -70,7 +70,8 @@ class Scenario:
         return FaultInjector(self.faults)
 
     def make_sensor(self) -> JointSensor:
-        return JointSensor(self.options.sensor, self.dt, seed=self.options.seed)
+        model = self.make_model().forward_dynamics if self.options.sensor.filter == "observer" else None
+        return JointSensor(self.options.sensor, self.dt, seed=self.options.seed, accel_model=model)
 
     def describe(self) -> dict[str, Any]:
         """JSON-safe description stored with every recording and metrics file."""

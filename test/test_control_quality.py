@@ -15,13 +15,13 @@ from dar_control.adaptation import estimate_weight, linear_s_loop
 from dar_control.analysis.metrics import run_metrics
 from dar_sim.offline import run_offline
 from dar_sim.scenario import RunOptions, build_scenario
-from dar_sim.sensor import SensorConfig
+from dar_sim.sensor import rig_encoder
 
 STEADY_DEG = 0.02
 FAULT_DEV_DEG = 0.15
 RESIDUAL_DEG = 0.01
 TORQUE_LIMIT_NM = 5.0
-ENCODER = SensorConfig(counts_per_rev=4096, cutoff_hz=100.0, ideal_velocity=False)   # dar-sim --encoder
+ENCODER = rig_encoder()         # dar-sim --encoder: 4096 counts read through the bridge's observer
 
 
 def _metrics(**kw):
@@ -91,18 +91,33 @@ def test_the_oracle_bounds_the_adaptive_scheme(default):
     assert max(_steady(o)) < max(_steady(m))
 
 
-@pytest.mark.xfail(strict=True, reason="with 4096 counts + the 100 Hz filter the loop hunts 1-2 counts: "
-                   "steady max |e| 0.195 deg (phase 1, q4) and 0.143 deg (hold, q4); switching 'smooth': "
-                   "0.105/0.143 deg")
+@pytest.mark.xfail(strict=True, reason="4096 counts + the bridge's observer, the arms' true error: phase 1 "
+                   "0.044 deg, hold 0.122 deg (q4; 1.4 counts): with motor 3 at 20 % the s-loop has a "
+                   "2.7 Hz pair at damping 0.5 that the quantisation keeps ringing (docs/paper_readings.md)")
 def test_encoder_steady_error(encoder):
     _, m = encoder
     assert max(_steady(m)) <= 0.1, _steady(m)
 
 
-@pytest.mark.xfail(strict=True, reason="encoder: fault deviation 0.319 deg on q4 (switching 'smooth': 0.231 deg)")
 def test_encoder_fault_deviation(encoder):
     _, m = encoder
     assert max(m["fault_deviation_deg"]) <= 0.3, m["fault_deviation_deg"]
+
+
+def test_encoder_figures_are_the_arms_not_the_measurement(encoder):
+    """run.q is the plant's state; what the controller saw is q_measured (quantised, filtered)."""
+    run, _ = encoder
+    assert run.q_measured is not None and run.qdot_measured is not None
+    gap = np.abs(run.q_measured - run.q)
+    assert 0.0 < gap.max() < 4 * 2 * math.pi / 4096          # differs, by a few counts at most
+
+
+def test_the_observer_beats_the_papers_lowpass_on_the_encoder(encoder):
+    _, m = encoder
+    _, lp = _metrics(sensor=rig_encoder("lowpass"))
+    for key in ("fault_deviation_deg", "residual_p2p_deg"):
+        assert max(m[key]) < max(lp[key]), key
+    assert max(_steady(m)) < max(_steady(lp))
 
 
 def test_encoder_torque_rarely_saturated(encoder):

@@ -9,10 +9,11 @@ from dar_control.errors import DomainError
 from dar_sim import fastloop
 from dar_sim.offline import run_offline
 from dar_sim.scenario import RunOptions, build_scenario
-from dar_sim.sensor import SensorConfig
+from dar_sim.sensor import SensorConfig, rig_encoder
 
-ENCODER = SensorConfig(counts_per_rev=4096, cutoff_hz=100.0, ideal_velocity=False)
+ENCODER = rig_encoder("lowpass")         # the compiled encoder model (the observer runs in Python)
 FIELDS = ("q", "qdot", "torque_cmd", "torque_applied", "fault", "U_hat", "U_true", "s", "saturated")
+MEASURED = ("q_measured", "qdot_measured")
 
 
 @pytest.mark.parametrize("controller,sensor", [("scheme2-adaptive", SensorConfig()),
@@ -26,9 +27,18 @@ def test_compiled_loop_equals_offline(controller, sensor):
     ref = run_offline(scn).run
     fast = fastloop.run_fast(scn)
     assert fast.ok and fast.steps == scn.steps
-    for f in FIELDS:
+    for f in FIELDS + (MEASURED if not sensor.ideal else ()):
         np.testing.assert_allclose(getattr(fast.run, f), getattr(ref, f), rtol=0, atol=1e-9, err_msg=f)
     assert fast.max_abs_error == pytest.approx(np.max(np.abs(ref.q - ref.q_ref)), abs=1e-12)
+
+
+def test_an_observer_encoder_runs_in_the_python_loop():
+    scn = build_scenario(RunOptions(duration=1.0, sensor=rig_encoder("observer")))
+    assert not fastloop.supports(scn)
+    fast, ref = fastloop.run_fast(scn), run_offline(scn).run
+    assert fast.ok and fast.steps == scn.steps
+    for f in FIELDS + MEASURED:
+        np.testing.assert_allclose(getattr(fast.run, f), getattr(ref, f), rtol=0, atol=0, err_msg=f)
 
 
 def _baselines():

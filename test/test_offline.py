@@ -101,6 +101,17 @@ def test_cli_writes_the_metrics_contract(tmp_path, capsys):
 def test_cli_rejects_bad_options(capsys):
     assert dar_sim_main(["--mode", "offline", "--alpha", "1.5", "--no-progress"]) == 2
     assert "alpha" in capsys.readouterr().err
+    assert dar_sim_main(["--encoder", "--duration", "1", "--no-progress"]) == 2     # lockstep: no sensor model
+    assert "--encoder is simulated in --mode offline only, not lockstep" in capsys.readouterr().err
+
+
+def test_cli_encoder_reads_through_the_chosen_filter(tmp_path):
+    out = tmp_path / "m.json"
+    for kind in ("observer", "lowpass"):
+        assert dar_sim_main(["--mode", "offline", "--encoder", "--feedback-filter", kind, "--duration", "0.5",
+                             "--metrics-json", str(out), "--no-progress"]) == 0
+        sensor = json.loads(out.read_text())["config"]["sensor"]
+        assert (sensor["counts_per_rev"], sensor["filter"]) == (4096, kind)
 
 
 def test_warm_up_leaves_each_core_as_it_was():

@@ -41,7 +41,7 @@ JOINT_NAMES = ("q1", "q2", "q3", "q4")
 REQUIRED_ARRAYS = ("q", "q_ref", "torque_cmd")
 #: Per-joint array fields that may be None, or NaN where not recorded.
 OPTIONAL_ARRAYS = ("qdot", "qdot_ref", "qddot_ref", "torque_applied", "fault",
-             "U_hat", "U_true", "s", "saturated")
+             "U_hat", "U_true", "s", "saturated", "q_measured", "qdot_measured")
 
 
 _T_TOL = 1e-9  # [s] rounding allowance of window bounds
@@ -117,6 +117,9 @@ class RunData:
     fault_onsets : fault start times [s], sorted.
     joint_names : default ('q1', 'q2', 'q3', 'q4').
     meta : free-form description (controller, alpha, ...); not validated.
+    q_measured, qdot_measured : (N, J) what the controller was given where a
+        simulated sensor made it differ from ``q`` / ``qdot``, the arms' true
+        state (``--encoder``) [rad, rad/s], or None.
     """
 
     t: np.ndarray
@@ -136,6 +139,8 @@ class RunData:
     fault_onsets: tuple[float, ...] = ()
     joint_names: tuple[str, ...] = JOINT_NAMES
     meta: dict[str, Any] = field(default_factory=dict)
+    q_measured: np.ndarray | None = None
+    qdot_measured: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__

@@ -31,7 +31,7 @@ import numpy as np
 
 from .. import validate as v
 from ..errors import ConfigError
-from ..filters import LowPass, TrackingFilter, VelocityEstimator
+from ..filters import FEEDBACK_FILTERS, FeedbackFilter
 from . import protocol as P
 from .bridge_core import N, Actuator, ClockSync, LinkState
 
@@ -43,14 +43,6 @@ _LATCHES = int(P.StatusFlags.WATCHDOG | P.StatusFlags.ESTOP)
 _CLEAR = int(P.CommandFlags.CLEAR_FAULTS)
 
 
-#: How the bridge turns encoder counts into (q, q̇):
-#: ``observer`` (the default): filters.TrackingFilter driven by the nominal
-#: model's acceleration under the torque being applied (needs ``accel_model``);
-#: ``tracking``: the same filter without a model (no lag, noisier at the same
-#: robustness); ``lowpass``: Butterworth on q and on the backward difference,
-#: the paper's kind of filter, which lags 4.5 ms at 50 Hz (through the
-#: emulator it made the loop diverge). docs/hardware_bringup.md has the figures.
-FEEDBACK_FILTERS = ("observer", "tracking", "lowpass")
 
 
 @dataclass(frozen=True)
@@ -124,7 +116,7 @@ class HostSession:
         # (q, q̇, τ) -> q̈ [rad/s²], convention A: the observer's predictor
         # (feedback_filter 'observer'; without one it is the model-free tracker)
         self._accel_model = accel_model
-        self._track = None                     # set by the handshake, with the filters
+        self._filter = None                    # set by the handshake (rate-dependent)
         self._on_sample = on_sample
         self._on_event = on_event
         self.callback_errors = 0
@@ -304,11 +296,11 @@ class HostSession:
 
         def cut(hz: float) -> float:
             return math.inf if hz <= 0 else min(hz, nyq)
-        self._lp = LowPass(N, cut(self.config.position_cutoff_hz), dt)
-        self._vel = VelocityEstimator(N, cut(self.config.velocity_cutoff_hz), dt)
         kind = self.config.feedback_filter
         tc = self.config.observer_time_constant_ms if kind == "observer" else self.config.tracking_time_constant_ms
-        self._track = TrackingFilter(N, tc * 1e-3, dt) if kind != "lowpass" else None
+        self._filter = FeedbackFilter(N, kind, dt, position_cutoff_hz=cut(self.config.position_cutoff_hz),
+                                      velocity_cutoff_hz=cut(self.config.velocity_cutoff_hz),
+                                      time_constant_s=tc * 1e-3, accel_model=self._accel_model)
         self._dt_nominal = dt
         self._lost_total += self.rx_seq.lost
         self.rx_seq.reset()
@@ -376,25 +368,16 @@ class HostSession:
             dt = (t_us - self._prev_t_us) * 1e-6
         self._prev_t_us = t_us
         if self.stale:
-            self._lp.reset()
-            self._vel.reset()
-            if self._track is not None:
-                self._track.reset()
+            self._filter.reset()
         q_raw = self.actuator.calibration.counts_to_q(st.encoders)
-        if self._track is not None:
-            # the model only while the outputs drive the arms: disabled, they are
-            # held by brakes and gears the model does not know (it would have
-            # the observer learn "gravity is cancelled" and carry that into the
-            # first enabled steps: measured, a 0.23 rad/s phantom velocity).
-            # The torque is that of the command this STATE acknowledges (what
-            # the myRIO drove while it sampled), not the one sent last.
-            accel = None
-            if self._accel_model is not None and not self.stale and status & _ENABLED:
-                accel = self._accel_model(self._track.position, self._track.velocity, self._device_applied)
-            q, qd = self._track.step(q_raw, dt, accel)
-        else:
-            qd = self._vel.step(q_raw, dt)
-            q = self._lp.step(q_raw)
+        # the model only while the outputs drive the arms: disabled, they are
+        # held by brakes and gears the model does not know (it would have the
+        # observer learn "gravity is cancelled" and carry that into the first
+        # enabled steps: measured, a 0.23 rad/s phantom velocity). The torque
+        # is that of the command this STATE acknowledges (what the myRIO drove
+        # while it sampled), not the one sent last.
+        driven = not self.stale and status & _ENABLED
+        q, qd = self._filter.step(q_raw, dt, self._device_applied if driven else None)
         self._qdot = qd
         self._last_state = now
         self.counts["states"] += 1

@@ -26,7 +26,7 @@ from pathlib import Path
 
 from dar_control.errors import ConfigError
 
-from ..sensor import SensorConfig
+from ..sensor import SensorConfig, rig_encoder
 
 FINISHED = ("COMPLETE", "PRUNED")
 
@@ -50,7 +50,7 @@ class TuneConfig:
     weights: dict = field(default_factory=dict)   # overrides of the space file's cost weights
 
     def sensor(self) -> SensorConfig:
-        return SensorConfig(counts_per_rev=4096, cutoff_hz=100.0, ideal_velocity=False) if self.encoder else SensorConfig()
+        return rig_encoder() if self.encoder else SensorConfig()
 
     @property
     def name(self) -> str:
@@ -63,7 +63,8 @@ class TuneConfig:
     def fingerprint(self) -> dict:
         """What makes two runs the same study (budget, jobs, storage may differ)."""
         return {"controller": self.controller, "seed": self.seed, "n_random": self.n_random,
-                "duration": self.duration, "encoder": self.encoder, "space_file": self.space_file,
+                "duration": self.duration, "encoder": self.sensor.filter if self.encoder else False,
+                "space_file": self.space_file,
                 "weights": dict(sorted(self.weights.items()))}
 
 

@@ -48,6 +48,33 @@ def check_priority(priority: int, what: str = "real-time priority") -> int:
     return priority
 
 
+#: SCHED_FIFO CPU a realtime session's loop uses (plant/bridge, controller,
+#: fault injector, recorder), in CPUs (docs/performance.md, "Realtime sessions")
+LOOP_RT_CPUS = 1.6
+
+
+def rt_throttling_warning(cpus: int | None = None, root: str = "/proc/sys/kernel") -> str | None:
+    """A warning when the kernel's real-time throttling can stall the loop: RT
+    tasks may use ``sched_rt_runtime_us`` of every ``sched_rt_period_us`` on a
+    CPU, and a loop whose SCHED_FIFO share per CPU comes near that is stopped
+    for the rest of the period (gaps of ~25 ms, exactly 1 s apart, measured
+    on 2 CPUs). None where throttling is off (-1) or the CPUs are ample."""
+    try:
+        with open(os.path.join(root, "sched_rt_runtime_us")) as fh:
+            runtime = int(fh.read())
+        with open(os.path.join(root, "sched_rt_period_us")) as fh:
+            period = int(fh.read())
+    except (OSError, ValueError):
+        return None
+    cpus = (os.cpu_count() or 1) if cpus is None else cpus
+    if runtime < 0 or period <= 0 or LOOP_RT_CPUS / cpus < 0.5 * runtime / period:
+        return None
+    return (f"real-time throttling is on (kernel.sched_rt_runtime_us = {runtime} of {period}) and the loop's "
+            f"SCHED_FIFO processes use ~{LOOP_RT_CPUS} of {cpus} CPUs: the kernel may stop them for the rest of "
+            f"a {period / 1e6:g} s period (gaps of ~25 ms, 1 s apart). A rig host wants more CPUs, or "
+            "'sysctl kernel.sched_rt_runtime_us=-1' (docs/hardware_bringup.md)")
+
+
 def limit_blas_threads(n: int = 1) -> None:
     """At most ``n`` BLAS/OpenMP threads in the libraries loaded so far (numpy's OpenBLAS: import
     numpy first), from now on (threadpoolctl)."""

@@ -76,6 +76,24 @@ def check_fair(tuned: dict[str, dict]) -> dict:
     return {k: ref[k] for k in keys} | {"settings": {x: y for x, y in ref["settings"].items() if x != "controller"}}
 
 
+def tune_outcome(s: dict) -> dict:
+    """What a controller's tune bought, from its tune.json: trial states, best
+    against the enqueued default gains (training cost), and the flags a reader
+    must see before trusting the comparison."""
+    st = s.get("states", {})
+    default = (s.get("default_cost") or {}).get("cost")
+    flags = []
+    if default is None:
+        flags.append("default gains not a complete trial")
+    elif s["best_cost"] >= default:
+        flags.append("best = the default gains")
+    if s.get("best_aborted"):
+        flags.append(f"best passes the error limit on {', '.join(s['best_aborted'])}")
+    return {"complete": st.get("COMPLETE", 0), "pruned": st.get("PRUNED", 0),
+            "charged": s.get("trials_with_aborted_runs"), "best_cost": s["best_cost"],
+            "best_trial": s["best_trial"], "default_cost": default, "flags": flags}
+
+
 def _worst(m: dict, path: tuple) -> float | None:
     node = m
     for k in path:
@@ -214,6 +232,7 @@ def _main(a) -> int:
     results, runs = run_all(controllers, tuned, common, scenarios, sensors, allow_untuned=a.allow_untuned)
     summary = {"schema": "dar_aifo.compare/1", "controllers": controllers, "untuned": untuned, "fair": common,
                "budget_trials": {c: tuned[c]["finished_trials"] for c in tuned},
+               "tuning": {c: tune_outcome(tuned[c]) for c in tuned},
                "scenarios": [{"name": s.name, "faults": s.describe(), "summary": s.summary()} for s in scenarios],
                "sensors": sensors, "results": results,
                "aggregate": {s: {c: {"paper": aggregate(results[s][c], False), "heldout": aggregate(results[s][c], True)}

@@ -97,6 +97,19 @@ def write_report(summary: dict, runs: dict, out: Path) -> dict:
              "(counted apart, ranked last); 'div.': the run diverged. Lower is better everywhere.", ""]
     if untuned:
         lines += [f"**UNTUNED (default gains, not a fair comparison): {', '.join(untuned)}**", ""]
+    if summary.get("tuning"):
+        lines += ["## What each tune bought (training cost, lower is better)", "",
+                  "| controller | complete | pruned | charged at the error limit | best cost (trial) | default gains' cost "
+                  "| flags |", "|---|---|---|---|---|---|---|"]
+        for c in ctl:
+            t = summary["tuning"].get(c)
+            if t is not None:
+                dflt = "-" if t["default_cost"] is None else f"{t['default_cost']:.4g}"
+                lines.append(f"| {c} | {t['complete']} | {t['pruned']} | {t['charged'] if t['charged'] is not None else '-'} "
+                             f"| {t['best_cost']:.4g} ({t['best_trial']}) | {dflt} | {'; '.join(t['flags']) or '-'} |")
+        lines += ["", "'charged': trials with a training run stopped at the error limit, charged as if the error "
+                  "stayed there (docs/tuning.md); 'best = the default gains': the tune found nothing better than "
+                  "the enqueued defaults.", ""]
     for sensor in summary["sensors"]:
         agg = summary["aggregate"][sensor]
         lines += [f"## Sensor: {sensor}" + (" (4096-count encoders read through the bridge's observer)"

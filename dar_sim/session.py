@@ -34,7 +34,7 @@ from typing import Sequence
 
 from dar_control.dds import apply_transport
 from dar_control.errors import DarError
-from dar_control.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority
+from dar_control.realtime import DEFAULT_PRIORITY, MAX_PRIORITY, check_priority, rt_throttling_warning
 
 from .scenario import RunOptions, build_scenario
 
@@ -219,6 +219,8 @@ def run_session(options: RunOptions, mode: str = "lockstep", record_dir: str | P
         mode = "realtime"
     check_priority(rt_priority, "--rt-priority")
     scn = build_scenario(options)                  # validates the options before any process starts
+    if mode == "realtime" and rt_priority and (note := rt_throttling_warning()):
+        print(f"dar-sim: warning: {note}", file=sys.stderr)
     config = scn.describe() | {"mode": mode, "plant": plant}
     record_dir = Path(record_dir) if record_dir else Path("runs") / time.strftime("%Y%m%d-%H%M%S")
     if record_dir.exists():

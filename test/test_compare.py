@@ -72,6 +72,10 @@ def test_report_tables_plots_and_heldout_scenarios(tuned, tmp_path):
     assert "## Sensor: ideal" in report and "## Sensor: encoder" in report
     assert "wins and loses" in report and "QUOTED, not re-run" in report and "MRAC-SMC" in report
     assert f"| max \\|e\\| | deg | " in report
+    assert "## What each tune bought" in report
+    t = s["tuning"]["scheme2-adaptive"]
+    assert t["complete"] + t["pruned"] == 2 and t["default_cost"] is not None     # trial 0: the paper's gains
+    assert ("best = the default gains" in t["flags"]) == (t["best_cost"] >= t["default_cost"])
 
 
 def test_the_quoted_table_v_notes_are_filled_in():

@@ -149,3 +149,20 @@ def test_session_nodes_carry_the_loop_over_udp_loopback_not_shared_memory(ros_en
         assert set(got["udp"]) <= _udp_ports(), got
     else:
         assert got["shm"] and ports_mapped, got
+
+
+def _kernel(tmp_path, runtime, period=1_000_000):
+    (tmp_path / "sched_rt_runtime_us").write_text(f"{runtime}\n")
+    (tmp_path / "sched_rt_period_us").write_text(f"{period}\n")
+    return str(tmp_path)
+
+
+def test_rt_throttling_warning_where_the_loop_can_reach_the_budget(tmp_path):
+    from dar_control.realtime import rt_throttling_warning
+
+    root = _kernel(tmp_path, 950_000)
+    note = rt_throttling_warning(cpus=2, root=root)
+    assert note and "sched_rt_runtime_us = 950000 of 1000000" in note and "of 2 CPUs" in note
+    assert rt_throttling_warning(cpus=8, root=root) is None              # ample CPUs
+    assert rt_throttling_warning(cpus=2, root=_kernel(tmp_path, -1)) is None   # throttling off
+    assert rt_throttling_warning(cpus=2, root=str(tmp_path / "missing")) is None

@@ -1,5 +1,6 @@
 """dar-tune: search spaces, the cost, pruning, resume after SIGINT, shared storage, --params round trip."""
 import json
+import math
 import os
 import signal
 import subprocess
@@ -7,6 +8,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pytest
 import yaml
 
@@ -102,23 +104,48 @@ def test_diverged_run_is_pruned_not_raised(data):
     wild = {"gains": {"scheme2": {"K": [1e5] * 4, "beta": [50.0] * 4}}, "controller": {"torque_limit": [1e6] * 4}}
     with pytest.raises(Diverged, match="plant diverged"):
         ev.evaluate(wild)
-    ev.abort_rad = 1e-6                           # and the early abort on the error limit [rad]
-    with pytest.raises(Diverged, match=r"aborted \(\|e\| above the limit\)"):
-        ev.evaluate(None)
     cost, per = Evaluator("scheme2-adaptive", train, duration=3.0).evaluate(None)
-    assert cost > 0 and len(per) == 2
+    assert cost > 0 and len(per) == 2 and not any("aborted_at_s" in r for r in per)
+
+
+def test_a_run_past_the_error_limit_is_charged_not_pruned():
+    """Stopped at the limit, a run is charged as if |e| stayed there to the end,
+    and the trial's evaluation goes on (a finite cost, not a pruned trial)."""
+    base = build_scenario(RunOptions())
+    train, _ = scenario_sets(0, 1, 0, 3.0, base.faults)
+    ev = Evaluator("scheme2-adaptive", train, duration=3.0, abort_error_deg=0.01)   # the default passes 0.01 deg
+    cost, per = ev.evaluate(None)
+    assert math.isfinite(cost) and len(per) == 2
+    for r in per:
+        assert 0.0 < r["aborted_at_s"] < 3.0 and r["final"] == pytest.approx(0.01)
+        assert r["iae"] >= 0.01 * (3.0 - r["aborted_at_s"]) - 1e-9
+
+
+def test_the_earlier_a_run_fails_the_more_it_is_charged():
+    from dar_sim import fastloop
+    from dar_sim.tune.objective import cost_terms
+
+    dt, steps, limit = 1e-3, 1000, 30.0
+    q_ref = np.zeros((steps, 4))
+    charged = {}
+    for ran in (200, 600):
+        rec = np.zeros((11, ran, 4))
+        rec[fastloop.R_QT] = np.radians(1.0)                  # 1 deg everywhere while it ran
+        charged[ran] = cost_terms(rec, q_ref, dt, None, steps=steps, limit_deg=limit)
+    assert charged[200]["iae"] == pytest.approx((200 * 1.0 + 800 * limit) * dt)
+    assert charged[200]["iae"] > charged[600]["iae"] and charged[200]["final"] == charged[600]["final"] == limit
 
 
 @pytest.mark.slow
 def test_all_pruned_study_is_a_clear_error(tmp_path):
-    p = _space_file(tmp_path, {"gains.scheme2.K": {"low": 1.0, "high": 2.0}}, cost={"abort_error_deg": 1e-4})
+    p = _space_file(tmp_path, {"controller.alpha": {"low": 1.5, "high": 2.0}})     # gains the controller refuses
     out = tmp_path / "o"
     res = _tune("--space", str(p), "--out", str(out), "--trials", "3", "--jobs", "1", *TINY)
     assert res.returncode == 2, res.stderr
     assert "no trial of study" in res.stderr and "completed" in res.stderr
     trials = _study(str(out / "study.journal")).trials
     assert len(trials) == 3 and all(t.state.name == "PRUNED" for t in trials)
-    assert all("aborted" in t.user_attrs["pruned_because"] for t in trials)
+    assert all("invalid gains" in t.user_attrs["pruned_because"] for t in trials)
 
 
 @pytest.mark.slow

@@ -78,10 +78,14 @@ def main(argv: list[str] | None = None) -> int:
               file=sys.stderr)
         return 130
     run = res["run"]
-    print(f"{res['controller']}: {res['finished_trials']} finished trials ({res['states']['PRUNED']} pruned) of "
+    print(f"{res['controller']}: {res['finished_trials']} finished trials ({res['states']['PRUNED']} pruned, "
+          f"{res['trials_with_aborted_runs']} charged for a run stopped at the error limit) of "
           f"{res['budget_trials']}; best cost {res['best_cost']:.5g} (trial {res['best_trial']})"
           + (f"; default gains {res['default_cost']['cost']:.5g}" if res.get("default_cost") and
              res["default_cost"]["cost"] is not None else ""))
+    if res["best_aborted"]:
+        print(f"dar-tune: warning: the best trial's runs on {', '.join(res['best_aborted'])} passed the error limit "
+              f"({res['abort_error_deg']:g} deg): no trial kept every training scenario stable", file=sys.stderr)
     if "wall_s" in run:
         runs = (f" ({run['new_runs']} runs, {run['new_sim_s']:.0f} s simulated, {run['new_runs'] / run['wall_s']:.1f} "
                 "runs/s)" if run.get("new_runs") and run["wall_s"] > 0 else "")

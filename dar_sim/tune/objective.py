@@ -2,8 +2,13 @@
 
 Cost of a trial = mean over the scenarios of the weighted sum of the terms
 of :func:`cost_terms` (weights and units: ``config/tune_spaces.yaml``,
-docs/tuning.md). A run that diverges, or whose |e| passes the space's
-``abort_error_deg`` (the compiled loop stops it there), prunes the trial.
+docs/tuning.md). A run whose |e| passes the space's ``abort_error_deg`` is
+stopped there (the compiled loop) and charged as if every joint's error had
+stayed at that limit to the end of the run: a finite cost that grows the
+earlier the run fails, so the sampler learns where the stable gains are (a
+training scenario that aborts most of the space no longer prunes nearly every
+trial). A run whose plant diverges or whose controller gets a non-finite
+input, and gains the controller refuses, prune the trial.
 """
 from __future__ import annotations
 
@@ -54,11 +59,18 @@ def check_controller(name: str) -> str:
     return name
 
 
-def cost_terms(rec: np.ndarray, q_ref: np.ndarray, dt: float, onset: float | None) -> dict:
-    """The cost terms of one (complete) run from fastloop records [deg, s, N m]."""
-    e = (rec[fastloop.R_QT] - q_ref[: rec.shape[1]]) * DEG
+def cost_terms(rec: np.ndarray, q_ref: np.ndarray, dt: float, onset: float | None, *,
+               steps: int | None = None, limit_deg: float = 0.0) -> dict:
+    """The cost terms of one run from fastloop records [deg, s, N m]. A run
+    stopped before ``steps`` ticks (at the error limit) counts every joint's
+    |e| as ``limit_deg`` over the ticks it did not run; ``tv`` and ``sat`` are
+    those of the ticks it ran."""
+    ran = rec.shape[1]
+    e = (rec[fastloop.R_QT] - q_ref[:ran]) * DEG
+    if steps is not None and steps > ran:
+        e = np.vstack([e, np.full((steps - ran, e.shape[1]), float(limit_deg))])
     a = np.abs(e)
-    duration = rec.shape[1] * dt
+    duration = ran * dt
     fault = 0.0
     if onset is not None:
         k = int(math.ceil(onset / dt - 1e-9))
@@ -77,14 +89,15 @@ def weighted(terms: Mapping[str, float], weights: Mapping[str, float]) -> float:
 
 
 class Diverged(Exception):
-    """A run diverged or passed the error limit (the trial is pruned)."""
+    """A run's plant diverged or its controller got a non-finite input (the trial is pruned)."""
 
 
 @dataclass
 class Outcome:
-    cost: float | None            # None: diverged
+    cost: float | None            # None: diverged (an aborted run has its charged cost)
     terms: dict | None
     status: int
+    stopped_s: float | None = None   # an aborted run: when it passed the error limit [s]
 
 
 class Evaluator:
@@ -128,15 +141,17 @@ class Evaluator:
                                 abort_error_rad=self.abort_rad if abort else math.inf)
         self.runs += 1
         self.sim_s += res.steps * scn.dt
-        if res.status != fastloop.OK:
+        if res.status not in (fastloop.OK, fastloop.ABORTED) or res.steps < 2:
             return Outcome(None, None, res.status), res
         onset = min((f.onset for f in fs.faults), default=None)
-        terms = cost_terms(res.rec, self.ref[0], scn.dt, onset)
-        return Outcome(weighted(terms, self.weights), terms, res.status), res
+        terms = cost_terms(res.rec, self.ref[0], scn.dt, onset, steps=scn.steps, limit_deg=self.abort_rad * DEG)
+        stopped = res.steps * scn.dt if res.status == fastloop.ABORTED else None
+        return Outcome(weighted(terms, self.weights), terms, res.status, stopped), res
 
     def evaluate(self, override, *, report=None, should_stop=None) -> tuple[float, list[dict]]:
-        """Mean cost over the scenarios; raises :class:`Diverged` on the first
-        diverged run. ``report(step, mean so far)`` after each scenario (a
+        """Mean cost over the scenarios (an aborted run's entry has its
+        ``aborted_at_s``); raises :class:`Diverged` on the first diverged
+        run. ``report(step, mean so far)`` after each scenario (a
         pruner's hook: it may raise to stop); ``should_stop()`` is polled between runs."""
         costs, per = [], []
         for i, fs in enumerate(self.fault_sets):
@@ -149,7 +164,8 @@ class Evaluator:
             if out.cost is None:
                 raise Diverged(f"{fs.name}: {fastloop.STATUS_NAMES[out.status]} at t = {res.steps * self.base.dt:.3f} s")
             costs.append(out.cost)
-            per.append({"scenario": fs.name, "cost": out.cost, **out.terms})
+            per.append({"scenario": fs.name, "cost": out.cost, **out.terms,
+                        **({"aborted_at_s": out.stopped_s} if out.stopped_s is not None else {})})
             if report is not None:
                 report(i, float(np.mean(costs)))
         return float(np.mean(costs)), per

@@ -70,9 +70,10 @@ def finish(cfg: TuneConfig, study, ev: Evaluator, space, info: dict, *, report: 
               for s in ("COMPLETE", "PRUNED", "FAIL", "RUNNING")}
     complete = study.get_trials(deepcopy=False, states=(TrialState.COMPLETE,))
     if not complete:
-        raise ConfigError(f"no trial of study {cfg.name!r} completed ({states}); widen the search space or "
-                          "raise cost.abort_error_deg")
+        raise ConfigError(f"no trial of study {cfg.name!r} completed ({states}); widen the search space "
+                          "(pruned: a plant divergence, a non-finite input or gains the controller refuses)")
     best = study.best_trial
+    aborted = sum(1 for t in complete if t.user_attrs.get("aborted"))
     override = space.suggest(_Fixed(best.params))
     out = Path(cfg.out)
     _write_best(out / "best.yaml", cfg, best, override, sum(states[s] for s in ("COMPLETE", "PRUNED")))
@@ -83,6 +84,7 @@ def finish(cfg: TuneConfig, study, ev: Evaluator, space, info: dict, *, report: 
         "schema": "dar_aifo.tune/1",
         "controller": cfg.controller, "study": cfg.name, "storage": cfg.storage_url,
         "budget_trials": cfg.trials, "n_heldout": cfg.n_heldout, "finished_trials": states["COMPLETE"] + states["PRUNED"], "states": states,
+        "trials_with_aborted_runs": aborted, "best_aborted": best.user_attrs.get("aborted", []),
         "runs_total": runs_total, "simulated_s_total": sim_total,
         "best_trial": best.number, "best_cost": best.value, "best_params_file": "best.yaml", "best_override": override,
         "default_cost": _default_cost(study), "settings": cfg.fingerprint(), "sampler": cfg.sampler,

@@ -230,6 +230,7 @@ def worker(cfg: TuneConfig, index: int, stop, errors) -> None:
         counted()
         trial.set_user_attr("wall_s", time.perf_counter() - t0)
         trial.set_user_attr("scenarios", per)
+        trial.set_user_attr("aborted", [r["scenario"] for r in per if "aborted_at_s" in r])
         study.tell(trial, value)
 
 

@@ -189,7 +189,8 @@ def _wait(cond, timeout, what):
 def test_sigint_then_rerun_continues_the_same_study(tmp_path):
     out = tmp_path / "o"
     journal = out / "study.journal"
-    cmd = [sys.executable, "-m", "dar_sim.tune.cli", "--out", str(out), "--trials", "80", "--jobs", "2",
+    # a budget no run reaches before the SIGINT (a tiny trial takes ~2 ms: 80 were done before it, in CI)
+    cmd = [sys.executable, "-m", "dar_sim.tune.cli", "--out", str(out), "--trials", "1000000", "--jobs", "2",
            "--no-report", *TINY]
 
     def finished():
@@ -210,12 +211,14 @@ def test_sigint_then_rerun_continues_the_same_study(tmp_path):
     assert "rerun the same command to resume" in err
     study = _study(str(journal))
     n1, best1 = len(_finished(study)), study.best_value
-    assert 4 <= n1 < 80
+    assert 4 <= n1 < 1000000
     assert not [t for t in study.trials if t.state.name == "RUNNING"]
-    res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    more = n1 + 20                                   # the same study, a budget this rerun reaches
+    res = subprocess.run([*cmd[:cmd.index("--trials") + 1], str(more), *cmd[cmd.index("--trials") + 2:]],
+                         capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     study = _study(str(journal))
-    assert len(_finished(study)) >= 80 > n1
+    assert len(_finished(study)) >= more > n1
     assert study.best_value <= best1
     assert sorted(t.number for t in study.trials) == list(range(len(study.trials)))   # one study, numbers continue
 

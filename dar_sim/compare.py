@@ -89,9 +89,32 @@ def tune_outcome(s: dict) -> dict:
         flags.append("best = the default gains")
     if s.get("best_aborted"):
         flags.append(f"best passes the error limit on {', '.join(s['best_aborted'])}")
+    held = _heldout(s, flags)
     return {"complete": st.get("COMPLETE", 0), "pruned": st.get("PRUNED", 0),
             "charged": s.get("trials_with_aborted_runs"), "best_cost": s["best_cost"],
-            "best_trial": s["best_trial"], "default_cost": default, "flags": flags}
+            "best_trial": s["best_trial"], "default_cost": default, **held, "flags": flags}
+
+
+def _heldout(s: dict, flags: list[str]) -> dict:
+    """The tune's own held-out check (report/heldout.json: default vs tuned
+    gains, no error limit): mean cost of each, and where the tuned gains lose
+    an arm (max |e| over the tune's error limit) that the defaults keep."""
+    f = Path(s["folder"]) / "report" / "heldout.json"
+    if not f.exists():
+        return {}
+    rows = json.loads(f.read_text())
+    limit = s.get("abort_error_deg", 30.0)
+    cost = {tag: [r[tag].get("cost") for r in rows] for tag in ("default", "tuned")}
+    lost = [r["scenario"] for r in rows
+            if (r["tuned"].get("cost") is None or r["tuned"]["max_error_deg"] > limit)
+            and r["default"].get("cost") is not None and r["default"]["max_error_deg"] <= limit]
+    mean = {tag: (float(np.mean(v)) if v and None not in v else None) for tag, v in cost.items()}
+    if lost:
+        flags.append(f"tuned gains pass {limit:g} deg on held-out {', '.join(lost)} where the defaults do not")
+    if None not in mean.values() and mean["tuned"] > mean["default"]:
+        flags.append(f"tuned worse than the defaults on the held-out scenarios (mean cost {mean['tuned']:.4g} "
+                     f"against {mean['default']:.4g})")
+    return {"heldout_default_cost": mean["default"], "heldout_tuned_cost": mean["tuned"], "heldout_lost": lost}
 
 
 def _worst(m: dict, path: tuple) -> float | None:

@@ -98,18 +98,20 @@ def write_report(summary: dict, runs: dict, out: Path) -> dict:
     if untuned:
         lines += [f"**UNTUNED (default gains, not a fair comparison): {', '.join(untuned)}**", ""]
     if summary.get("tuning"):
-        lines += ["## What each tune bought (training cost, lower is better)", "",
-                  "| controller | complete | pruned | charged at the error limit | best cost (trial) | default gains' cost "
-                  "| flags |", "|---|---|---|---|---|---|---|"]
+        g = lambda x: "-" if x is None else f"{x:.4g}"  # noqa: E731
+        lines += ["## What each tune bought (cost, lower is better)", "",
+                  "| controller | complete | pruned | charged at the error limit | training: best (trial) | "
+                  "training: default gains | held-out: tuned | held-out: default gains | flags |",
+                  "|---|---|---|---|---|---|---|---|---|"]
         for c in ctl:
             t = summary["tuning"].get(c)
             if t is not None:
-                dflt = "-" if t["default_cost"] is None else f"{t['default_cost']:.4g}"
-                lines.append(f"| {c} | {t['complete']} | {t['pruned']} | {t['charged'] if t['charged'] is not None else '-'} "
-                             f"| {t['best_cost']:.4g} ({t['best_trial']}) | {dflt} | {'; '.join(t['flags']) or '-'} |")
+                lines.append(f"| {c} | {t['complete']} | {t['pruned']} | {g(t['charged'])} | {g(t['best_cost'])} "
+                             f"({t['best_trial']}) | {g(t['default_cost'])} | {g(t.get('heldout_tuned_cost'))} | "
+                             f"{g(t.get('heldout_default_cost'))} | {'; '.join(t['flags']) or '-'} |")
         lines += ["", "'charged': trials with a training run stopped at the error limit, charged as if the error "
-                  "stayed there (docs/tuning.md); 'best = the default gains': the tune found nothing better than "
-                  "the enqueued defaults.", ""]
+                  "stayed there (docs/tuning.md); held-out: mean cost over the tune's held-out scenarios, no error "
+                  "limit (its report/heldout.md). A flagged controller's row below is not the verdict on it.", ""]
     for sensor in summary["sensors"]:
         agg = summary["aggregate"][sensor]
         lines += [f"## Sensor: {sensor}" + (" (4096-count encoders read through the bridge's observer)"

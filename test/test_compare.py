@@ -83,3 +83,25 @@ def test_the_quoted_table_v_notes_are_filled_in():
 
     text = "\n".join(quoted_table_v())
     assert "{" not in text and "last 1 s of the phase window" in text
+
+
+def test_tune_outcome_flags_a_tune_that_overfits(tmp_path):
+    """The tune's held-out check decides the flags: tuned gains that lose an arm the defaults keep, or
+    cost more on the held-out scenarios, are said so in the report's first table."""
+    from dar_sim.compare import tune_outcome
+
+    (tmp_path / "report").mkdir()
+    rows = [{"scenario": "heldout-01", "default": {"cost": 0.1, "max_error_deg": 0.2},
+             "tuned": {"cost": 0.05, "max_error_deg": 0.1}},
+            {"scenario": "heldout-02", "default": {"cost": 0.3, "max_error_deg": 0.5},
+             "tuned": {"cost": 900.0, "max_error_deg": 400.0}}]
+    (tmp_path / "report" / "heldout.json").write_text(json.dumps(rows))
+    summary = {"folder": str(tmp_path), "states": {"COMPLETE": 10, "PRUNED": 0}, "best_cost": 1.0, "best_trial": 7,
+               "default_cost": {"cost": 4.0}, "trials_with_aborted_runs": 3, "best_aborted": [],
+               "abort_error_deg": 30.0}
+    t = tune_outcome(summary)
+    assert t["heldout_default_cost"] == pytest.approx(0.2) and t["heldout_tuned_cost"] == pytest.approx(450.025)
+    assert t["heldout_lost"] == ["heldout-02"]
+    assert any("pass 30 deg on held-out heldout-02" in f for f in t["flags"])
+    assert any("tuned worse than the defaults" in f for f in t["flags"])
+    assert not tune_outcome({**summary, "folder": str(tmp_path / "none")})["flags"]     # no held-out check: no flag

@@ -189,9 +189,11 @@ def _wait(cond, timeout, what):
 def test_sigint_then_rerun_continues_the_same_study(tmp_path):
     out = tmp_path / "o"
     journal = out / "study.journal"
-    # a budget no run reaches before the SIGINT (a tiny trial takes ~2 ms: 80 were done before it, in CI)
-    cmd = [sys.executable, "-m", "dar_sim.tune.cli", "--out", str(out), "--trials", "1000000", "--jobs", "2",
-           "--no-report", *TINY]
+    # trials of ~0.1 s (2 runs of the 10 s path) and a budget they take minutes to reach: the SIGINT
+    # comes first (with TINY's ~2 ms trials a CI run finished 80 before it; with a budget of 10^6
+    # the journal grew so fast that the stop took over a minute)
+    cmd = [sys.executable, "-m", "dar_sim.tune.cli", "--out", str(out), "--trials", "2000", "--jobs", "2",
+           "--no-report", "--duration", "10", "--scenarios", "1", "--held-out", "1", "--no-progress"]
 
     def finished():
         try:
@@ -211,9 +213,9 @@ def test_sigint_then_rerun_continues_the_same_study(tmp_path):
     assert "rerun the same command to resume" in err
     study = _study(str(journal))
     n1, best1 = len(_finished(study)), study.best_value
-    assert 4 <= n1 < 1000000
+    assert 4 <= n1 < 2000
     assert not [t for t in study.trials if t.state.name == "RUNNING"]
-    more = n1 + 20                                   # the same study, a budget this rerun reaches
+    more = n1 + 6                                    # the same study, a budget this rerun reaches
     res = subprocess.run([*cmd[:cmd.index("--trials") + 1], str(more), *cmd[cmd.index("--trials") + 2:]],
                          capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr

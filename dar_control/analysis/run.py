@@ -34,8 +34,7 @@ from typing import Any, Mapping, NamedTuple
 import numpy as np
 
 from ..errors import DimensionError, DomainError
-
-JOINT_NAMES = ("q1", "q2", "q3", "q4")
+from ..params import JOINT_NAMES
 
 #: Per-joint array fields that must be present and finite.
 REQUIRED_ARRAYS = ("q", "q_ref", "torque_cmd")

@@ -60,20 +60,21 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from dar_control.errors import ConfigError, DarError, DimensionError, DomainError
+from dar_control.params import JOINT_NAMES
 from dar_control.realtime import limit_blas_threads, set_realtime_priority
+from dar_control.recording import layout as L
 
 from .process import ORPHAN_SIGNAL, accept_stop_signals, die_with_parent, expected_parent
 
-JOINT_NAMES: tuple[str, ...] = ("q1", "q2", "q3", "q4")
-NAMESPACE = "/dar"
+#: topic names by role, from the one table (dar_control.recording.layout)
 TOPICS: dict[str, str] = {
-    "reference": "/dar/reference",
-    "joint_states": "/dar/joint_states",
-    "effort_command": "/dar/effort_command",
-    "effort_applied": "/dar/effort_applied",
-    "controller_state": "/dar/controller_state",
-    "fault": "/dar/fault",
-    "clock": "/clock",
+    "reference": L.REFERENCE,
+    "joint_states": L.JOINT_STATES,
+    "effort_command": L.EFFORT_COMMAND,
+    "effort_applied": L.EFFORT_APPLIED,
+    "controller_state": L.CONTROLLER_STATE,
+    "fault": L.FAULT,
+    "clock": L.CLOCK,
 }
 
 STATE_QOS = QoSProfile(history=HistoryPolicy.KEEP_LAST, depth=10,

@@ -201,7 +201,10 @@ def test_sigint_then_rerun_continues_the_same_study(tmp_path):
         except Exception:                          # not created yet
             return 0
 
-    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    # SIGINT as a terminal's Ctrl-C: a job started in the background by a non-interactive shell (a CI
+    # runner's `cmd &`) inherits SIGINT ignored, and Python then installs no KeyboardInterrupt for it
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     try:
         _wait(lambda: finished() >= 4, 120, "4 finished trials")
         proc.send_signal(signal.SIGINT)

@@ -264,25 +264,32 @@ if ctc is not None:
 
 def _sensor_arrays(sensor, n: int):
     cfg = sensor.config
-    lp = sensor._lp
+    lp, vel = sensor._filter._lp, sensor._filter._vel
     filt = lp._b is not None
     b = lp._b if filt else (0.0, 0.0, 0.0)
     a = lp._a if filt else (0.0, 0.0)
-    if sensor._vel._lp._b != lp._b:
+    if vel._lp._b != lp._b:
         raise AssertionError("position and velocity filters differ")
-    sens = np.array([sensor._res, sensor._vel.dt, float(cfg.ideal_velocity), float(filt), *b, *a,
+    sens = np.array([sensor._res, vel.dt, float(cfg.ideal_velocity), float(filt), *b, *a,
                      float(cfg.noise_std != 0.0)])
     noise = (sensor._rng.normal(0.0, cfg.noise_std, (n, N_JOINTS)) if cfg.noise_std
              else np.zeros((1, N_JOINTS)))
     return sens, np.zeros((5, N_JOINTS)), noise
 
 
+def _packed(scn: Scenario, ctrl):
+    """(loop, controller arrays, outputs) of ``ctrl`` on ``scn``, or None where
+    the run is not compiled: no adapter, a plant step other than the tick, or
+    an encoder read through a filter other than the lowpass."""
+    ad = ADAPTERS.get(type(ctrl))
+    if ad is None or scn.plant_config.dt != scn.dt or scn.options.sensor.filter != "lowpass":
+        return None
+    return ad(ctrl, scn.dt)
+
+
 def supports(scn: Scenario) -> bool:
     """True if ``scn`` runs compiled (else run_fast falls back to run_offline)."""
-    ctrl = scn.make_controller()
-    ad = ADAPTERS.get(type(ctrl))
-    return (ad is not None and ad(ctrl, scn.dt) is not None and scn.plant_config.dt == scn.dt
-            and scn.options.sensor.filter == "lowpass")
+    return _packed(scn, scn.make_controller()) is not None
 
 
 def run_fast(scn: Scenario, *, make_run: bool = True, abort_error_rad: float = math.inf,
@@ -298,9 +305,7 @@ def run_fast(scn: Scenario, *, make_run: bool = True, abort_error_rad: float = m
     t = np.arange(n) * dt
     q_ref, qd_ref, qdd_ref = scn.trajectory.sample_many(t) if reference is None else reference
     ctrl = scn.make_controller() if controller is None else controller
-    ad = ADAPTERS.get(type(ctrl))
-    packed = ad(ctrl, dt) if ad is not None and scn.plant_config.dt == dt and scn.options.sensor.filter == "lowpass" \
-        else None
+    packed = _packed(scn, ctrl)
     if packed is None:
         return _fallback(scn, make_run)
     loop, c, outs = packed

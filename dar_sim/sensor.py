@@ -50,7 +50,6 @@ class JointSensor:
         self._filter = FeedbackFilter(N_JOINTS, config.filter, dt, position_cutoff_hz=config.cutoff_hz,
                                       velocity_cutoff_hz=config.cutoff_hz,
                                       time_constant_s=config.time_constant_ms * 1e-3, accel_model=accel_model)
-        self._lp, self._vel = self._filter._lp, self._filter._vel      # the compiled loop's lowpass (fastloop)
         self._res = 2.0 * math.pi / config.counts_per_rev if config.counts_per_rev else 0.0
 
     def reset(self) -> None:

@@ -13,6 +13,7 @@ recorded message, bytes and order as in the bag.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -95,9 +96,16 @@ def _sigint_session(bag: Path, _get) -> Path:
     p = subprocess.Popen([_exe("dar-sim"), "--mode", "realtime", "--duration", "30", "--record", str(bag),
                           "--no-progress"], env=_session_env(), stdout=subprocess.PIPE, stderr=subprocess.STDOUT,
                          text=True)
+    plant_log = bag.parent / f".{bag.name}.logs" / "plant.log"
+
+    def plant_ran() -> bool:       # its path under way (the session starts it once every link matched)
+        got = re.findall(r"progress t = ([0-9.]+) s", plant_log.read_text(errors="replace")) if plant_log.is_file() else []
+        return bool(got) and float(got[-1]) >= 0.5
+
     try:
         deadline = time.monotonic() + 300
-        while not (bag.is_dir() and any(bag.glob("*.mcap")) and _mcap(bag).stat().st_size > 200_000):
+        while not (bag.is_dir() and any(bag.glob("*.mcap")) and _mcap(bag).stat().st_size > 200_000
+                   and plant_ran()):
             assert p.poll() is None and time.monotonic() < deadline, "the session did not start recording"
             time.sleep(0.1)
         p.send_signal(signal.SIGINT)

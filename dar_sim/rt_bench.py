@@ -16,6 +16,10 @@ max_e_last_s_deg, offline_max_e_last_s_deg, max_e_last_s_off_deg
     [deg]. Issue 13 asks <= 0.02 deg.
 diverged
     any joint's max |e| over the run above 20 deg (a thrown arm).
+short_of_the_run
+    the recording does not cover the configured run (its t = 0 came late:
+    the loop ran before the recorder had matched it), else None; such a
+    session fails the error criterion whatever its figures.
 steal
     the hypervisor's share of the CPU during the run (/proc/stat).
 
@@ -126,10 +130,6 @@ def judge_session(duration: float = 30.0, plant: str = "sim", out_dir: str | os.
                   transport: str | None = None, freeze_recorder_s: float = 0.0, freeze_at_s: float = 1.0,
                   offline: dict | None = None) -> dict:
     """One realtime session and its figures (see the module doc)."""
-    import warnings
-
-    from dar_control.recording.run_io import load_run
-
     from .scenario import RunOptions
     from .session import run_session
 
@@ -145,9 +145,8 @@ def judge_session(duration: float = 30.0, plant: str = "sim", out_dir: str | os.
            "steal": res["steal"], "wall_time_s": round(res["wall_time_s"], 1),
            "freeze_recorder_s": freeze_recorder_s}
     out.update(first_torque_gaps(bag))
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        run = load_run(bag)
+    run, short = load_session_run(bag)
+    out["short_of_the_run"] = short
     got = max_error_before_grasp(run)
     out["max_e_last_s_deg"] = got
     out["offline_max_e_last_s_deg"] = offline["max_e_last_s_deg"]
@@ -156,6 +155,24 @@ def judge_session(duration: float = 30.0, plant: str = "sim", out_dir: str | os.
     out["max_e_deg"] = float(np.degrees(np.abs(run.e).max()))
     out["diverged"] = out["max_e_deg"] > DIVERGED_DEG
     return out
+
+
+def load_session_run(bag) -> tuple:
+    """A realtime session's run and, if the recording does not cover the
+    configured run, load_run's TruncatedRunWarning text (else None). The
+    other warnings (a stall's gap drops a sample or two) are expected. Short
+    means t = 0 came late (the recorder matched the joint states after the
+    loop closed: 0.45 s lost, seen), so figures taken at fixed times would
+    sit on other events of the path."""
+    import warnings
+
+    from dar_control.recording.run_io import TruncatedRunWarning, load_run
+
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        run = load_run(bag)
+    short = [str(w.message) for w in seen if issubclass(w.category, TruncatedRunWarning)]
+    return run, (short[0] if short else None)
 
 
 def offline_reference(duration: float) -> dict:
@@ -188,16 +205,19 @@ def _line(i: int, n: int, r: dict) -> str:
             + (f", recorder frozen {r['freeze_recorder_s']:g} s" if r["freeze_recorder_s"] else "") + "]: "
             f"max gap after first torque {r['max_gap_ms']:.1f} ms (at {r['gap_at_s']:.2f} s), "
             f"max |e| last 1 s before grasp off offline by {'-' if e is None else f'{e:.4f}'} deg, "
-            f"max |e| {r['max_e_deg']:.2f} deg{' DIVERGED' if r['diverged'] else ''}, "
+            f"max |e| {r['max_e_deg']:.2f} deg{' DIVERGED' if r['diverged'] else ''}"
+            f"{' SHORT OF THE RUN' if r.get('short_of_the_run') else ''}, "
             f"steal {'-' if steal is None else f'{steal:.1%}'}")
 
 
 def summary(rows: list[dict], max_gap_ms: float = 20.0, max_off_deg: float = 0.02) -> dict:
     """Counts against issue 13's criteria."""
     ok_gap = [r["max_gap_ms"] is not None and r["max_gap_ms"] <= max_gap_ms for r in rows]
-    ok_e = [r["max_e_last_s_off_deg"] is not None and r["max_e_last_s_off_deg"] <= max_off_deg for r in rows]
+    ok_e = [r["max_e_last_s_off_deg"] is not None and r["max_e_last_s_off_deg"] <= max_off_deg
+            and not r.get("short_of_the_run") for r in rows]
     return {"sessions": len(rows), "gap_ok": int(sum(ok_gap)), "error_ok": int(sum(ok_e)),
             "diverged": int(sum(r["diverged"] for r in rows)),
+            "short_of_the_run": int(sum(bool(r.get("short_of_the_run")) for r in rows)),
             "max_gap_ms": max((r["max_gap_ms"] or 0.0) for r in rows) if rows else None,
             "max_steal": max((r["steal"] or 0.0) for r in rows) if rows else None}
 

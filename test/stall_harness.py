@@ -124,13 +124,13 @@ def freeze_figures(bag: Path, at_s: float, freeze_s: float, offline_run, delay_s
     states if that is over half of ``freeze_s`` (a stopped plant or
     controller), not at ``at_s`` (the harness's clock, from the planner's log
     stamp, was 0.8 s off the plant's in some runs)."""
-    import warnings
+    from dar_sim.rt_bench import load_session_run
 
-    from dar_control.recording.run_io import load_run
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        run = load_run(bag)
+    run, short = load_session_run(bag)
+    # a recording short of the run has a late t = 0: the windows below would sit on other
+    # events (seen: the object's lift fell into the window after the freeze, 0.12 deg "excess")
+    if short:
+        raise AssertionError(f"the recording does not cover the run: {short}")
     e = np.degrees(run.q - run.q_ref)
     t = run.t
     if locate and len(t) > 1:

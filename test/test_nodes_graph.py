@@ -196,13 +196,39 @@ def test_fault_injector_survives_malformed_input(ros_env):
 def test_plant_survives_malformed_commands(ros_env):
     probe = ros_env.probe()
     probe.subscribe(L.JOINT_STATES, JointState, STATE_QOS)
-    node = start(ros_env, "plant", mode="realtime", rate_hz=200.0, duration_s=30.0)
+    node = start(ros_env, "plant", mode="realtime", rate_hz=200.0, duration_s=30.0, min_subscribers=1)
     probe.wait_for_subscribers(L.EFFORT_APPLIED, timeout=60.0)
     for data in ([1.0], [float("inf")] * 4, [0.0] * 5):
         probe.publish(L.EFFORT_APPLIED, Float64MultiArray(data=data), STATE_QOS)
     node.wait_for_output("reject", timeout=30.0)
     probe.wait_for_messages(L.JOINT_STATES, JointState, count=20, timeout=30.0)
     assert node.alive() and node.stop() == 0
+
+
+def test_realtime_plant_streams_once_its_joint_states_have_their_readers(ros_env):
+    """min_subscribers holds a realtime plant silent: a loop closed before the
+    recorder has matched the states runs unrecorded, and the run judged from
+    the bag starts late (seen: 0.45 s lost, the figures shifted onto the lift)."""
+    first = ros_env.probe("first_reader")
+    first.subscribe(L.JOINT_STATES, JointState, STATE_QOS)
+    node = start(ros_env, "plant", mode="realtime", rate_hz=200.0, duration_s=30.0, min_subscribers=2)
+    node.wait_for_output(f"publisher {L.JOINT_STATES} matched: 1", timeout=60.0)
+    assert "graph ready" not in node.output()
+    second = ros_env.probe("second_reader")
+    second.subscribe(L.JOINT_STATES, JointState, STATE_QOS)
+    node.wait_for_output("graph ready: streaming", timeout=60.0)
+    got = first.wait_for_messages(L.JOINT_STATES, JointState, count=5, timeout=30.0)
+    ready_ns = _log_time_ns(node.output(), "graph ready")
+    assert min(m.header.stamp.sec * 10**9 + m.header.stamp.nanosec for m in got) >= ready_ns - 10**6
+    assert node.stop() == 0
+
+
+def _log_time_ns(log: str, text: str) -> int:
+    """The wall stamp [ns] of the first ROS log line containing ``text``."""
+    import re
+
+    line = next(x for x in log.splitlines() if text in x)
+    return int(float(re.search(r"\[(\d+\.\d+)\]", line).group(1)) * 1e9)
 
 
 def test_planner_publishes_the_path_start_on_clock(ros_env):

@@ -6,7 +6,11 @@ applied torque) and, in lockstep, /clock.
 lockstep: once the controller, fault injector and planner are matched, the
 plant publishes the state at t = 0 and then advances exactly one step of
 ``dt`` per command received, publishing /clock and the new state; after
-``duration_s`` it stops (exit code 0). realtime: a wall-clock timer at
+``duration_s`` it stops (exit code 0). realtime: the plant publishes nothing
+until /dar/joint_states has ``min_subscribers`` readers matched (the
+controller, the fault injector and, in a recorded session, the recorder: a
+loop closed before the recorder's match runs unrecorded, and a run judged
+from that bag starts late; seen, 0.45 s lost); then a wall-clock timer at
 ``rate_hz`` advances the plant by the elapsed time, in steps of ``dt``, from
 the first command on (before it the arms are held still, as by brakes). Each
 step applies the latest command if it arrived at most ``stale_timeout_s``
@@ -27,7 +31,7 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.common import RejectCounter, loop_qos, request_stop, run_node
+from dar_control.nodes.common import RejectCounter, announced_publisher, loop_qos, request_stop, run_node
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.nodes.shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, JointStateMessage, RawArrayReader,
                                       realtime_priority)
@@ -42,7 +46,8 @@ SPECS = SCENARIO_SPECS + (
     ParamSpec("duration_s", 0.0, "Simulated time before the plant stops (0: the whole path) [s]",
               range=(0.0, 1e6), read_only=True),
     ParamSpec("rate_hz", 1000.0, "Step rate in realtime mode [Hz]", range=(1.0, 5000.0), read_only=True),
-    ParamSpec("min_subscribers", 2, "Lockstep: joint_states subscribers to wait for before t = 0",
+    ParamSpec("min_subscribers", 2, "joint_states subscribers to wait for before t = 0 (lockstep) or before "
+              "the first state (realtime): the controller, the fault injector (and the recorder)",
               range=(0, 32), read_only=True),
     ParamSpec("stale_timeout_s", 0.05, "Realtime: a command older than this is replaced by zero torque [s] "
               "(the myRIO's PWM watchdog)", range=(0.001, 60.0)),
@@ -74,15 +79,14 @@ class PlantNode(Node):
         self.cmd_ns: int | None = None                   # realtime: when the latest command arrived (system clock)
         self.state_msg = JointStateMessage()
         loop = loop_qos(self.lockstep)
-        self.state_pub = self.create_publisher(JointState, L.JOINT_STATES, loop)
+        self.state_pub = announced_publisher(self, JointState, L.JOINT_STATES, loop)
         self.clock_pub = self.create_publisher(Clock, L.CLOCK, loop) if self.lockstep else None
         self.read_effort = RawArrayReader(N_JOINTS, "effort_applied").read   # serialized, fixed offsets
         self.create_subscription(Float64MultiArray, L.EFFORT_APPLIED, self.on_effort,
                                  loop_qos(self.lockstep, reader=True), raw=True)
         self.started = False
-        if self.lockstep:
-            self.start_timer = self.create_timer(0.05, self.try_start)
-        else:
+        self.start_timer = self.create_timer(0.05, self.try_start)
+        if not self.lockstep:
             self.t_wall = None
             self.create_timer(1.0 / self.p["rate_hz"], self.on_timer)
         self.get_logger().info(f"{self.steps} steps of {self.dt * 1e3:g} ms, mode = {self.p['mode']}")
@@ -98,18 +102,22 @@ class PlantNode(Node):
             self.clock_pub.publish(encode_clock(ns))       # CDR bytes, as the state (shared.serialized)
 
     def try_start(self) -> None:
-        """Lockstep t = 0: once the joint-state subscribers are matched, publish
-        the first state and /clock; repeat both every 50 ms until the first
-        command comes back. A volatile reader that matches the plant after a
-        sample was sent never receives it (DDS discovery is not symmetric), and
-        a lost first state would stall the loop; the nodes ignore repeats."""
+        """Once the joint-state subscribers are matched: realtime, let the timer
+        stream; lockstep t = 0, publish the first state and /clock, and repeat
+        both every 50 ms until the first command comes back. A volatile reader
+        that matches the plant after a sample was sent never receives it (DDS
+        discovery is not symmetric), and a lost first state would stall the
+        loop; the nodes ignore repeats."""
         if not self.started:
-            ready = (self.state_pub.get_subscription_count() >= self.p["min_subscribers"]
-                     and self.count_publishers(L.EFFORT_APPLIED) >= 1 and self.count_publishers(L.REFERENCE) >= 1)
+            ready = self.state_pub.get_subscription_count() >= self.p["min_subscribers"] and (
+                not self.lockstep or self.count_publishers(L.EFFORT_APPLIED) >= 1 and self.count_publishers(L.REFERENCE) >= 1)
             if ready:
                 self.started = True
-                self.get_logger().info("graph ready: t = 0")
-                self.publish_state()
+                self.get_logger().info(f"graph ready: {'t = 0' if self.lockstep else 'streaming'}")
+                if self.lockstep:
+                    self.publish_state()
+                else:
+                    self.start_timer.cancel()
         elif self.k == 0:
             self.publish_state()         # again: a reader may match after the first one was sent
         else:
@@ -139,6 +147,8 @@ class PlantNode(Node):
         # within dt/2 of the wall clock), so stamp differences equal the plant's
         # steps. (Stamping at publish time, a separate reading, let preemption
         # between the two put up to ms of jitter into the controller's dt.)
+        if not self.started:
+            return
         now = self.get_clock().now().nanoseconds
         if self.t_wall is None or self.cmd_ns is None:   # braked until the first command
             self.t_wall = now

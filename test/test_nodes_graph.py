@@ -335,6 +335,7 @@ def test_realtime_session_tracks_phase_one(ros_env, tmp_path):
                        env=env, capture_output=True, text=True, timeout=300)
     steal = steal_fraction(before, cpu_times())
     assert p.returncode == 0, p.stdout + p.stderr
+    assert "TruncatedRunWarning" not in p.stderr, p.stderr   # t = 0 late: every window shifted
     if steal > MAX_STEAL:
         pytest.skip(f"the hypervisor took {steal:.0%} of the CPU during the run: no realtime verdict")
     # a freeze is judged, not excused (issue 13): the loop is stall-safe now, and a
@@ -452,6 +453,7 @@ def test_realtime_session_steady_figures_match_offline(ros_env, tmp_path):
                            env=env, capture_output=True, text=True, timeout=600)
         steal = steal_fraction(before, cpu_times())
         assert p.returncode == 0, p.stdout + p.stderr
+        assert "TruncatedRunWarning" not in p.stderr, p.stderr   # t = 0 late: every window shifted
         freeze = plant_freeze_s(bag)
         if steal > MAX_STEAL:
             tries.append(f"no verdict: steal {steal:.0%}, longest state gap {freeze * 1e3:.0f} ms")
@@ -501,6 +503,7 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
                             "--record", str(bag), "--metrics-json", str(out), "--no-progress"],
                            env=env, capture_output=True, text=True, timeout=600)
         assert p.returncode == 0, p.stdout + p.stderr
+        assert "TruncatedRunWarning" not in p.stderr, p.stderr   # t = 0 late: every window shifted
         assert "not matched" not in p.stderr, p.stderr      # the start-up gate passed, not timed out
         m = json.loads(out.read_text())
         arrays = read_topic_arrays(bag, [L.EFFORT_APPLIED, L.FAULT])

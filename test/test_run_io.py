@@ -304,3 +304,22 @@ def test_realtime_states_after_the_last_answered_one_are_no_loss(tmp_path):
         assert len(load_run(bag("tail", tail)).t) == n - 50
     with pytest.warns(UserWarning, match=f"1 of {n - 50} joint-state samples"):
         assert len(load_run(bag("hole", tail | {200})).t) == n - 51
+
+
+@pytest.mark.parametrize("late_ms, short", [(2, False), (50, True)])
+def test_realtime_run_late_by_more_than_a_few_ticks_is_short(tmp_path, late_ms, short):
+    """A realtime t = 0 is found to a tick or two (runs end 1-2 ms before their
+    duration by it: no warning); a recording that starts tens of ms late (the
+    recorder joined after the loop closed) is short of its run, and says so."""
+    import warnings
+
+    base = _small_run()
+    applied = base.torque_applied.copy()
+    applied[:late_ms] = np.nan
+    run = RunData.from_arrays(t=base.t + 5.0, q=base.q, q_ref=base.q_ref, torque_cmd=base.torque_cmd,
+                              torque_applied=applied)
+    path = write_run(run, tmp_path / "rt", config={"mode": "realtime", "duration_s": 0.4})
+    with warnings.catch_warnings(record=True) as seen:
+        warnings.simplefilter("always")
+        load_run(path)
+    assert any(issubclass(w.category, TruncatedRunWarning) for w in seen) == short, [str(w.message) for w in seen]

@@ -413,6 +413,10 @@ def load_run(path: str | os.PathLike[str]) -> RunData:
     return run
 
 
+#: realtime: how far before its configured end a recording may stop without a warning [s]
+REALTIME_END_SLACK_S = 0.01
+
+
 def _warn_if_short(path: Any, run: RunData, config: Mapping[str, Any], period: float) -> None:
     """TruncatedRunWarning if the data end before the configured duration (else the last segment)."""
     duration = config.get("duration_s")
@@ -422,7 +426,11 @@ def _warn_if_short(path: Any, run: RunData, config: Mapping[str, Any], period: f
         end, what = max(s.t_end for s in run.segments), f"last segment end {max(s.t_end for s in run.segments)} s"
     else:
         return
-    if run.t[-1] < end - 0.5 * period:
+    # realtime: t = 0 is the first state answered with an applied torque, found to a
+    # tick or two (the first command's way through the injector; runs end 1-2 ms
+    # short by it): short means more than that, e.g. a recorder that joined late
+    slack = max(0.5 * period, REALTIME_END_SLACK_S) if config.get("mode") == "realtime" else 0.5 * period
+    if run.t[-1] < end - slack:
         warnings.warn(TruncatedRunWarning(
             f"{path}: the recording ends at t = {run.t[-1]:.6g} s, before the configured run ({what}); "
             f"loaded {run.n_samples} samples"), stacklevel=3)

@@ -3,7 +3,7 @@
  *
  * C99, no dynamic memory, no dependencies beyond <stdint.h>/<stddef.h>.
  * The wire format is specified in docs/myrio_protocol.md; this file and
- * dar_control/hardware/protocol.py implement the same document and are
+ * dar_control/hardware/protocol/ implement the same document and are
  * checked against its test vectors.
  *
  * Frame (multi-byte fields little-endian):

@@ -1,7 +1,7 @@
 """Scheduling of a control-loop process (Linux): real-time priority,
 single-threaded BLAS, and CPUs kept from halting while a timing is measured
 (:class:`CpusAwake`, used by ``dar-bench``). No ROS imports; the nodes call
-these through :func:`dar_control.nodes.common.run_node`, the myRIO emulator
+these through :func:`dar_control.nodes.runtime.run_node`, the myRIO emulator
 directly.
 
 Why real-time priority. A 1 kHz loop spread over processes (device, bridge,

@@ -19,7 +19,7 @@ VM stalls now and then, so realtime figures need a bare run beside them).
   subscription + ``RawJointStateReader`` (what the controller and the fault
   injector use), and the two readers alone on serialized bytes, no DDS.
 
-Every process runs through :func:`dar_control.nodes.common.run_node` (so the
+Every process runs through :func:`dar_control.nodes.runtime.run_node` (so the
 figures include our spinning and signal handling), on a freshly leased
 ROS_DOMAIN_ID with LOCALHOST discovery. Run ``python -m dar_sim.ros_bench
 all`` (or ``ring`` / ``loop`` / ``reads``, ``--executor events|single|both``);
@@ -52,7 +52,7 @@ def _run_members(members: list[list[str]], result_path: Path, timeout_s: float,
     import contextlib
 
     from dar_control.dds import apply_transport
-    from dar_control.nodes.common import DomainLease, ros_env_vars
+    from dar_control.nodes.runtime import DomainLease, ros_env_vars
     with contextlib.ExitStack() as stack:
         logs = stack.enter_context(tempfile.TemporaryDirectory(prefix="dar_bench_"))
         if env is None:
@@ -126,7 +126,7 @@ def read_cost_us(n: int = 4000, timeout_s: float = 120.0) -> dict[str, Any]:
     from rclpy.serialization import deserialize_message, serialize_message
     from sensor_msgs.msg import JointState
 
-    from dar_control.nodes.shared import JointStateMessage, RawJointStateReader, read_joint_state
+    from dar_control.nodes.messages import JointStateMessage, RawJointStateReader, read_joint_state
 
     q = np.arange(4.0)
     raw = serialize_message(JointStateMessage().make(123, q, q, q))
@@ -150,7 +150,8 @@ TOKEN_SIZE = 4
 def _ring_nodes(n: int, indices: list[int], steps: int, warmup: int, out: str) -> list[Any]:
     from rclpy.node import Node
     from std_msgs.msg import Float64MultiArray
-    from dar_control.nodes.common import STATE_QOS, request_stop
+    from dar_control.nodes.runtime import request_stop
+    from dar_control.nodes.topics import STATE_QOS
 
     class Member(Node):
         def __init__(self, i: int):
@@ -197,7 +198,7 @@ def _ring_nodes(n: int, indices: list[int], steps: int, warmup: int, out: str) -
 
 
 def _member_ring(a: argparse.Namespace, all_in_one: bool) -> int:
-    from dar_control.nodes.common import run_node
+    from dar_control.nodes.runtime import run_node
     indices = list(range(a.n)) if all_in_one else [a.index]
     return run_node(lambda: _ring_nodes(a.n, indices, a.steps, a.warmup, a.out), [], a.executor)
 
@@ -205,7 +206,8 @@ def _member_ring(a: argparse.Namespace, all_in_one: bool) -> int:
 def _member_loop_pub(a: argparse.Namespace) -> int:
     from rclpy.node import Node
     from std_msgs.msg import Float64MultiArray
-    from dar_control.nodes.common import STATE_QOS, run_node
+    from dar_control.nodes.runtime import run_node
+    from dar_control.nodes.topics import STATE_QOS
 
     class Pub(Node):
         def __init__(self) -> None:
@@ -236,7 +238,8 @@ def _member_loop_sub(a: argparse.Namespace) -> int:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
     from std_msgs.msg import Float64MultiArray
-    from dar_control.nodes.common import STATE_QOS, request_stop, run_node
+    from dar_control.nodes.runtime import request_stop, run_node
+    from dar_control.nodes.topics import STATE_QOS
     period = 1.0 / a.rate
     bare = a.topic == LOOP_TOPIC
 
@@ -306,8 +309,9 @@ def _member_reads_pub(a: argparse.Namespace) -> int:
     from rclpy.node import Node
     from sensor_msgs.msg import JointState
 
-    from dar_control.nodes.common import STATE_QOS, request_stop, run_node
-    from dar_control.nodes.shared import JointStateMessage
+    from dar_control.nodes.runtime import request_stop, run_node
+    from dar_control.nodes.topics import STATE_QOS
+    from dar_control.nodes.messages import JointStateMessage
 
     class Pub(Node):       # a.steps + 200 messages on /bench/obj, then on /bench/raw, at 1 kHz
         def __init__(self) -> None:
@@ -334,8 +338,8 @@ def _member_reads_sub(a: argparse.Namespace) -> int:
     from rclpy.qos import QoSProfile, ReliabilityPolicy
     from sensor_msgs.msg import JointState
 
-    from dar_control.nodes.common import request_stop, run_node
-    from dar_control.nodes.shared import RawJointStateReader, read_joint_state
+    from dar_control.nodes.runtime import request_stop, run_node
+    from dar_control.nodes.messages import RawJointStateReader, read_joint_state
 
     deep = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE)
 

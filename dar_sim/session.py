@@ -124,13 +124,21 @@ def _ros_args(params: dict) -> list[str]:
 
 def session_env(base: dict | None = None) -> tuple[dict, object | None]:
     """The environment of the node processes and the domain lease held for them."""
-    from dar_control.nodes.common import DomainLease
+    from dar_control.nodes.runtime import DomainLease
 
     env = dict(os.environ if base is None else base)
     lease = None
     if "ROS_DOMAIN_ID" not in env:
         lease = DomainLease()
         env["ROS_DOMAIN_ID"] = str(lease.domain_id)
+    elif env["ROS_DOMAIN_ID"].strip().isdigit():
+        # the user's domain, held against this package's own leases (a test run
+        # beside a session took the session's domain and read its joint states)
+        domain = int(env["ROS_DOMAIN_ID"])
+        lease = None if DomainLease.held_here(domain) else DomainLease.claim(domain)
+        if lease is None and not DomainLease.held_here(domain):
+            print(f"dar-sim: warning: ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} is in use by another dar_aifo run on "
+                  "this machine: their topics will mix (unset ROS_DOMAIN_ID to get a free one)", file=sys.stderr)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
     if "ROS_LOCALHOST_ONLY" in env and "ROS_AUTOMATIC_DISCOVERY_RANGE" in env:
         env.pop("ROS_LOCALHOST_ONLY")            # deprecated; it would override the range
@@ -363,7 +371,7 @@ def _start_recorded_first(procs: Sequence[NodeProc], env: dict, timeout_s: float
     lockstep run lose its first commands (the plant's start gate counts its
     own readers only; the recorder's readers are volatile). ``check`` raises
     KeyboardInterrupt after a Ctrl-C (:class:`_Interrupts`)."""
-    from dar_control.nodes.common import publisher_matches
+    from dar_control.nodes.runtime import publisher_matches
     from dar_control.nodes.recorder import matched_topics
     from dar_control.recording import layout as L
 

@@ -5,7 +5,7 @@ condition and fails with a message when its timeout expires.
 
 - :class:`RosEnv` (the ``ros_env`` fixture in conftest.py): a ROS_DOMAIN_ID
   leased exclusively on this machine (see ``DomainLease`` in
-  dar_control/nodes/common.py: start at ``1 + (pid*7 + k) mod 101``, then the
+  dar_control/nodes/runtime.py: start at ``1 + (pid*7 + k) mod 101``, then the
   first id whose lock file can be flock-ed), LOCALHOST discovery and
   AMENT_PREFIX_PATH=sys.prefix, applied to ``os.environ`` for in-process rclpy
   and to :attr:`RosEnv.env` for subprocesses.
@@ -178,7 +178,7 @@ class TopicProbe:
     @staticmethod
     def _qos(qos: Any) -> Any:
         if qos is None:
-            from dar_control.nodes.common import STATE_QOS
+            from dar_control.nodes.topics import STATE_QOS
             return STATE_QOS
         return qos
 
@@ -304,7 +304,7 @@ class RosEnv:
     probes started through it (all stopped/closed at teardown)."""
 
     def __init__(self, tmp_path: Path, monkeypatch: Any = None):
-        from dar_control.nodes.common import DomainLease, ros_env_vars
+        from dar_control.nodes.runtime import DomainLease, ros_env_vars
         self.tmp_path = Path(tmp_path)
         self._lease = DomainLease()
         self.domain_id = self._lease.domain_id

@@ -16,7 +16,7 @@ import pytest
 from rclpy.qos import QoSProfile
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.common import loop_qos, recorded_qos
+from dar_control.nodes.topics import loop_qos, recorded_qos
 from ros_harness import wait_until
 
 pytestmark = pytest.mark.ros

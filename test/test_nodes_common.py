@@ -1,4 +1,4 @@
-"""Tests of the node infrastructure (dar_control/nodes/common.py, params.py) and
+"""Tests of the node infrastructure (dar_control/nodes/topics.py, messages.py, runtime.py, params.py) and
 of the harness itself. Run as a script this module is also the tiny demo node
 the process tests start: ``python test/test_nodes_common.py sentinel --ros-args ...``.
 """
@@ -24,11 +24,12 @@ from std_msgs.msg import Float64MultiArray  # noqa: E402
 
 from dar_control.errors import ConfigError, DimensionError, DomainError  # noqa: E402
 from dar_control.nodes import common  # noqa: E402
-from dar_control.nodes.common import (CLOCK_PUB_QOS, CLOCK_SUB_QOS, JOINT_NAMES, STATE_QOS,  # noqa: E402
-                                      TOPICS, DomainLease, MessageRejected, MonotonicStamp,
-                                      Reason, RejectCounter, decode_float_array, float_array_msg,
-                                      joint_state_msg, ns_to_stamp, reference_msg, stamp_to_ns,
-                                      validate_float_array, validate_joint_state, validate_reference)
+from dar_control.nodes.messages import (  # noqa: E402
+    JOINT_NAMES, MessageRejected, MonotonicStamp, Reason, RejectCounter, decode_float_array, float_array_msg,
+    joint_state_msg, ns_to_stamp, reference_msg, stamp_to_ns, validate_float_array, validate_joint_state,
+    validate_reference)
+from dar_control.nodes.runtime import DomainLease
+from dar_control.nodes.topics import CLOCK_PUB_QOS, CLOCK_SUB_QOS, STATE_QOS, TOPICS
 from dar_control.nodes.params import ParamSpec, declare_parameters  # noqa: E402
 from ros_harness import wait_until  # noqa: E402
 
@@ -180,7 +181,7 @@ def test_raw_joint_state_reader_equals_the_message_path():
     shape (reordered names, a frame_id, empty effort) down the full path."""
     from rclpy.serialization import serialize_message
 
-    from dar_control.nodes.shared import JointStateMessage, RawJointStateReader, read_joint_state
+    from dar_control.nodes.messages import JointStateMessage, RawJointStateReader, read_joint_state
 
     reader = RawJointStateReader()
     rng = np.random.default_rng(3)
@@ -208,7 +209,7 @@ def test_raw_joint_state_reader_equals_the_message_path():
 def test_raw_joint_state_reader_rejects_like_the_message_path(msg, reason):
     from rclpy.serialization import serialize_message
 
-    from dar_control.nodes.shared import RawJointStateReader
+    from dar_control.nodes.messages import RawJointStateReader
 
     with pytest.raises(MessageRejected) as ei:
         RawJointStateReader().read(serialize_message(msg))
@@ -222,7 +223,7 @@ def test_serialized_builders_equal_rclpy_serialization():
     """What the nodes publish (template bytes) deserializes to what make() builds."""
     from rclpy.serialization import deserialize_message
 
-    from dar_control.nodes.shared import ArrayMessage, JointStateMessage
+    from dar_control.nodes.messages import ArrayMessage, JointStateMessage
 
     rng = np.random.default_rng(5)
     js, cmd, rows = JointStateMessage(), ArrayMessage(), ArrayMessage(("stamp", "e", "s"))
@@ -248,7 +249,7 @@ def test_serialized_builders_equal_rclpy_serialization():
 def test_raw_array_reader():
     from rclpy.serialization import serialize_message
 
-    from dar_control.nodes.shared import ArrayMessage, RawArrayReader
+    from dar_control.nodes.messages import ArrayMessage, RawArrayReader
 
     reader = RawArrayReader(4, "effort_command")
     tau = np.array([0.5, -1.25, 3.0, 1e-9])
@@ -270,7 +271,7 @@ def test_raw_clock_reader():
     from rclpy.serialization import serialize_message
     from rosgraph_msgs.msg import Clock
 
-    from dar_control.nodes.shared import RawClockReader
+    from dar_control.nodes.messages import RawClockReader
     from dar_control.recording.msgdefs import encode_clock
 
     reader = RawClockReader()
@@ -363,6 +364,19 @@ def test_domain_leases_are_exclusive(tmp_path):
     with DomainLease(lo=a.domain_id, hi=a.domain_id, lock_dir=str(tmp_path)) as c:
         assert c.domain_id == a.domain_id
     b.release()
+
+
+def test_a_chosen_domain_is_claimed_against_leases(tmp_path):
+    """A session on the user's ROS_DOMAIN_ID holds it: no lease hands it out, a second claim is refused."""
+    mine = DomainLease.claim(7, lock_dir=str(tmp_path))
+    assert mine is not None and mine.domain_id == 7
+    assert DomainLease.claim(7, lock_dir=str(tmp_path)) is None
+    with pytest.raises(RuntimeError, match="no free ROS_DOMAIN_ID"):
+        DomainLease(lo=7, hi=7, lock_dir=str(tmp_path))
+    mine.release()
+    again = DomainLease.claim(7, lock_dir=str(tmp_path))
+    assert again is not None
+    again.release()
 
 
 def test_ros_env_applies_environment(ros_env):
@@ -624,7 +638,8 @@ def test_sim_time_timers_follow_clock(ros_env, executor):
 # ============================================================== demo node
 def _sentinel_main(args):
     from rclpy.node import Node
-    from dar_control.nodes.common import COMMAND_QOS, request_stop, run_node
+    from dar_control.nodes.runtime import request_stop, run_node
+    from dar_control.nodes.topics import COMMAND_QOS
 
     class Sentinel(Node):
         """Publishes JointState heartbeats; on exit publishes how many it sent."""

@@ -10,7 +10,8 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.common import LOCKSTEP_QOS, STATE_QOS, joint_state_msg
+from dar_control.nodes.messages import joint_state_msg
+from dar_control.nodes.topics import LOCKSTEP_QOS, STATE_QOS
 from dar_control.realtime import thread_policies
 from dar_control.recording import layout as L
 from dar_sim.offline import run_offline

@@ -29,7 +29,7 @@ def ros():
     from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
     from dar_control.nodes import recorder
-    from dar_control.nodes.common import joint_state_msg, ns_to_stamp
+    from dar_control.nodes.messages import joint_state_msg, ns_to_stamp
     return {"Clock": Clock, "JointState": JointState, "Float64MultiArray": Float64MultiArray,
             "Dim": MultiArrayDimension, "recorder": recorder, "joint_state_msg": joint_state_msg,
             "ns_to_stamp": ns_to_stamp}

@@ -38,7 +38,7 @@ def test_device_priority_stays_in_range():
 
 # ---------------------------------------------------------------- DDS transport
 def _env(**extra):
-    return {"ROS_DOMAIN_ID": "7", "PATH": "/usr/bin", **extra}      # a domain given: no lease taken
+    return {"ROS_DOMAIN_ID": "7", "PATH": "/usr/bin", **extra}      # a domain given: claimed, not leased
 
 
 def test_session_env_selects_the_udp_loopback_profile_by_default():
@@ -48,7 +48,9 @@ def test_session_env_selects_the_udp_loopback_profile_by_default():
     from dar_sim.session import session_env
 
     env, lease = session_env(_env())
-    assert lease is None
+    assert lease is None or lease.domain_id == 7             # the given domain, held unless another run has it
+    if lease is not None:
+        lease.release()
     path = Path(env[PROFILES_ENV])
     assert path.is_file() and path.suffix == ".xml"
     text = path.read_text()

@@ -52,7 +52,7 @@ def test_killed_session_leaves_no_node_and_the_last_command_is_zero(ros_env, tmp
     margin), and the controller sent zero torque on its way out."""
     from std_msgs.msg import Float64MultiArray
 
-    from dar_control.nodes.common import STATE_QOS
+    from dar_control.nodes.topics import STATE_QOS
 
     probe = ros_env.probe()
     probe.subscribe(L.EFFORT_COMMAND, Float64MultiArray, STATE_QOS)

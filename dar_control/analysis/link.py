@@ -4,7 +4,7 @@
 message) says how the link ran: STATE frames per second, COMMAND frames per
 second and the command round trip (written -> acknowledged by a STATE).
 While ACTIVE the bridge sends one COMMAND per effort it takes; its effort
-reader keeps the newest sample only (``nodes.common.LATEST_QOS``), so
+reader keeps the newest sample only (``nodes.topics.LATEST_QOS``), so
 efforts that arrive closer together than it takes them are merged and the
 command rate falls below the state rate. That is not by itself a starved
 loop: measured through the emulated rig (interleaved, same minutes), the

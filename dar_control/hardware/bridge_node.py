@@ -35,15 +35,17 @@ from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import ConfigError
 from dar_control.model import DualArmModel
-from dar_control.nodes.shared import RT_PRIORITY_SPEC, JointStateMessage, RawArrayReader, realtime_priority, scenario_data
-from dar_control.params import RobotParams
+from dar_control.nodes.messages import JointStateMessage, RawArrayReader
+from dar_control.nodes.shared import RT_PRIORITY_SPEC, realtime_priority, scenario_data
+from dar_control.params import JOINT_NAMES, RobotParams
 from dar_control.hardware import protocol as P
 from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NODE_NAME, Actuator, Backoff,
                                               LinkState, actuator_from_params)
 from dar_control.hardware.session import FEEDBACK_FILTERS, HostSession, SessionConfig
 from dar_control.hardware.transport import SerialLink
-from dar_control.nodes.common import (EXIT_ERROR, JOINT_NAMES, LATEST_QOS, STATE_QOS, TOPICS, RejectCounter,
-                                      float_array_msg, request_stop, run_node)
+from dar_control.nodes.messages import RejectCounter, float_array_msg
+from dar_control.nodes.runtime import EXIT_ERROR, request_stop, run_node
+from dar_control.nodes.topics import LATEST_QOS, STATE_QOS, TOPICS
 from dar_control.nodes.params import ParamSpec, declare_parameters
 
 BRIDGE_STATUS = "/dar/bridge_status"
@@ -174,7 +176,7 @@ class MyrioBridgeNode(Node):
         self._pub_status = self.create_publisher(Float64MultiArray, BRIDGE_STATUS, STATE_QOS)
         self._rejects = RejectCounter(log, what="effort_applied")
         self._read_effort = RawArrayReader(4, "effort_applied").read     # serialized, fixed offsets
-        # the newest effort only: a queued one is late (nodes/common.py, QoS)
+        # the newest effort only: a queued one is late (nodes/topics.py)
         self.create_subscription(Float64MultiArray, TOPICS["effort_applied"], self._on_effort, LATEST_QOS,
                                  raw=True)
         self._link = SerialLink(p["port"], session, baudrate=p["baud"], exclusive=p["exclusive"],

@@ -55,11 +55,12 @@ from dar_control.reentry import Reentry
 from dar_control.recording import layout as L
 from dar_control.trajectory import shift_reference
 
-from .common import (MessageRejected, MonotonicStamp, Reason, RejectCounter, announced_publisher, loop_qos, recorded_qos,
-                     run_node)
+from .messages import MessageRejected, MonotonicStamp, Reason, RejectCounter
+from .runtime import announced_publisher, run_node
+from .topics import loop_qos, recorded_qos
 from .params import ParamSpec, declare_parameters
-from .shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, ArrayMessage, Freshness, RawJointStateReader, realtime_priority,
-                     scenario_data)
+from .messages import ArrayMessage, RawJointStateReader
+from .shared import RT_PRIORITY_SPEC, SCENARIO_SPECS, Freshness, realtime_priority, scenario_data
 
 SPECS = SCENARIO_SPECS + (
     RT_PRIORITY_SPEC,

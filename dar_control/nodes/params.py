@@ -267,7 +267,7 @@ def declare_parameters(node: Any, specs: Sequence[ParamSpec], *, check: CheckFn 
 
     Start-up values (defaults, ``-p``/YAML overrides) are validated and a bad
     one raises :class:`ConfigError` naming the parameter, value and allowed
-    range, so :func:`dar_control.nodes.common.run_node` exits 2. ``check(values)``
+    range, so :func:`dar_control.nodes.runtime.run_node` exits 2. ``check(values)``
     sees all values (start-up and every runtime set, merged) and returns a
     reason string (or raises DomainError) to refuse. ``apply(changed)`` is
     called for accepted runtime sets only (the start-up values are returned);

@@ -217,7 +217,7 @@ def _msg_class(msgtype: str) -> Any:
 def _qos(profile: dict[str, Any], topic: str) -> Any:
     from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-    from .common import CLOCK_PUB_QOS, STATE_QOS
+    from .topics import CLOCK_PUB_QOS, STATE_QOS
     if not profile:
         return CLOCK_PUB_QOS if topic == layout.CLOCK else STATE_QOS
     rel = ReliabilityPolicy.BEST_EFFORT if profile.get("reliability") == "best_effort" else ReliabilityPolicy.RELIABLE
@@ -241,7 +241,8 @@ def _raw_publish(pub: Any) -> Any:
 def make_player_node(opts: PlayOptions, topics: dict[str, TopicInfo]) -> Any:
     from rclpy.node import Node
 
-    from .common import CLOCK_PUB_QOS, request_stop
+    from .runtime import request_stop
+    from .topics import CLOCK_PUB_QOS
 
     class PlayerNode(Node):
         def __init__(self) -> None:
@@ -429,7 +430,7 @@ def main(args: Sequence[str] | None = None) -> int:
     """``args``: a full argv, program name first (as ``rclpy.init`` takes it); default sys.argv."""
     from rclpy.utilities import remove_ros_args
 
-    from .common import run_node
+    from .runtime import run_node
     argv = list(sys.argv if args is None else args)
     try:
         opts = options_from_args(remove_ros_args(argv)[1:])

@@ -12,7 +12,7 @@
   from its main thread.
 - :func:`deferred_stop_signals` / :func:`accept_stop_signals`: a session
   starts its nodes with SIGINT and SIGTERM blocked (the mask survives exec),
-  and :func:`~dar_control.nodes.common.run_node` unblocks them once its
+  and :func:`~dar_control.nodes.runtime.run_node` unblocks them once its
   handlers are in place: a Ctrl-C during a node's imports is delivered then
   and stops it cleanly instead of raising KeyboardInterrupt in an import.
 """
@@ -57,7 +57,7 @@ def die_with_parent(sig: int = ORPHAN_SIGNAL, parent: int | None = None) -> bool
 def child_setup(parent: int, defer_signals: bool) -> None:
     """A session's ``preexec_fn`` (in the child, before exec): die with ``parent``
     (the session's pid; exit at once if it is gone already) and, for nodes
-    that run :func:`~dar_control.nodes.common.run_node`, SIGINT and SIGTERM
+    that run :func:`~dar_control.nodes.runtime.run_node`, SIGINT and SIGTERM
     blocked until it handles them."""
     if not die_with_parent(ORPHAN_SIGNAL, parent):
         os._exit(0)

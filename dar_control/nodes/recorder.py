@@ -4,7 +4,7 @@
 
 Thin (STYLE §6): raw subscriptions hand the CDR bytes of every message to
 :class:`~dar_control.recording.BagWriter` unchanged; the bag is closed in
-``on_exit``, which :func:`~dar_control.nodes.common.run_node` calls from its
+``on_exit``, which :func:`~dar_control.nodes.runtime.run_node` calls from its
 ``finally`` after SIGINT or SIGTERM, and prints how many messages each topic got.
 
 Times.  ``log_time`` is the node clock's now when the callback runs: sim
@@ -18,7 +18,7 @@ timestamp is not available.  The analysis aligns by header stamps and
 
 QoS.  Every topic, /clock included, is subscribed RELIABLE, volatile,
 keep-last ``queue_depth`` (1000).  Reliable matches the nodes' publishers
-(``common.STATE_QOS``, keep-last 10, and ``CLOCK_PUB_QOS``, keep-last 1, for
+(``topics.STATE_QOS``, keep-last 10, and ``CLOCK_PUB_QOS``, keep-last 1, for
 /clock: :data:`PUB_QOS`); a BEST_EFFORT publisher cannot match and is not
 recorded.  The reader's depth is the recorder's own slack: with the
 topics' depth 10 (10 ms at 1 kHz) the bench lost 0.6-14 % of 7 x 1 kHz on
@@ -72,15 +72,15 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import BagError, ConfigError
-from dar_control.nodes import common
+from dar_control.nodes import runtime, topics
 from dar_control.nodes.params import ParamSpec, declare_parameters
 from dar_control.recording import BagWriter, layout, msgdefs
 from dar_control.realtime import PRIORITY_HELP, PRIORITY_RANGE
 
 MSG_CLASSES = {layout.JOINT_STATE_TYPE: JointState, layout.FLOAT_ARRAY_TYPE: Float64MultiArray,
                layout.CLOCK_TYPE: ClockMsg}
-#: QoS the nodes publish with (nodes/common.py; the bench publisher uses them)
-PUB_QOS = {t: common.CLOCK_PUB_QOS if t == layout.CLOCK else common.STATE_QOS for t in layout.TOPIC_TYPES}
+#: QoS the nodes publish with (nodes/topics.py; the bench publisher uses them)
+PUB_QOS = {t: topics.CLOCK_PUB_QOS if t == layout.CLOCK else topics.STATE_QOS for t in layout.TOPIC_TYPES}
 
 SPECS = [
     # a realtime session sets it below the loop's: at normal priority, beside a
@@ -218,7 +218,7 @@ class RecorderNode(Node):
 
 
 def main(args: Sequence[str] | None = None) -> int:
-    return common.run_node(RecorderNode, args)
+    return runtime.run_node(RecorderNode, args)
 
 
 # ------------------------------------------------------------------ bench publisher
@@ -356,7 +356,7 @@ def record_bench_report(seconds: float = 5.0, *, rate_hz: float = 1000.0, topics
     ``msgs_per_s`` = messages in the bag / publishing time (``len(topics) *
     rate_hz`` when nothing is lost).
     """
-    from dar_control.nodes.common import DomainLease, ros_env_vars
+    from dar_control.nodes.runtime import DomainLease, ros_env_vars
     from dar_control.recording import read_topic_arrays
 
     topics = list(topics or layout.RUN_TOPICS)

@@ -29,10 +29,12 @@ from dar_control.params import RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import PaperTrajectory, PathParams
 
-from .common import STATE_QOS, RejectCounter, announced_publisher, loop_qos, run_node
+from .messages import RejectCounter
+from .runtime import announced_publisher, run_node
+from .topics import STATE_QOS, loop_qos
 from .params import ParamSpec, declare_parameters
-from .shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, JointStateMessage, RawClockReader, realtime_priority,
-                     scenario_data)
+from .messages import JointStateMessage, RawClockReader
+from .shared import RT_PRIORITY_SPEC, SCENARIO_SPECS, realtime_priority, scenario_data
 
 SPECS = SCENARIO_SPECS + (
     RT_PRIORITY_SPEC,

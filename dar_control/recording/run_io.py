@@ -75,7 +75,7 @@ from dar_control.recording.bag import BagWriter, TopicArrays, qos_profile, read_
 from dar_control.trajectory import shift_reference
 
 _NS = 1_000_000_000
-# as the nodes publish (nodes/common.py: CLOCK_PUB_QOS, STATE_QOS): reliable, volatile, keep-last 1 / 10
+# as the nodes publish (nodes/topics.py: CLOCK_PUB_QOS, STATE_QOS): reliable, volatile, keep-last 1 / 10
 _QOS = {tp: qos_profile(depth=1 if tp == layout.CLOCK else 10) for tp in layout.TOPIC_TYPES}
 
 

@@ -31,10 +31,12 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.common import RejectCounter, announced_publisher, loop_qos, request_stop, run_node
+from dar_control.nodes.messages import RejectCounter
+from dar_control.nodes.runtime import announced_publisher, request_stop, run_node
+from dar_control.nodes.topics import loop_qos
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.shared import (RT_PRIORITY_SPEC, SCENARIO_SPECS, JointStateMessage, RawArrayReader,
-                                      realtime_priority)
+from dar_control.nodes.messages import JointStateMessage, RawArrayReader
+from dar_control.nodes.shared import RT_PRIORITY_SPEC, SCENARIO_SPECS, realtime_priority
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
 from dar_control.recording.msgdefs import encode_clock
@@ -109,8 +111,9 @@ class PlantNode(Node):
         discovery is not symmetric), and a lost first state would stall the
         loop; the nodes ignore repeats."""
         if not self.started:
-            ready = self.state_pub.get_subscription_count() >= self.p["min_subscribers"] and (
-                not self.lockstep or self.count_publishers(L.EFFORT_APPLIED) >= 1 and self.count_publishers(L.REFERENCE) >= 1)
+            graph = not self.lockstep or (self.count_publishers(L.EFFORT_APPLIED) >= 1
+                                          and self.count_publishers(L.REFERENCE) >= 1)
+            ready = graph and self.state_pub.get_subscription_count() >= self.p["min_subscribers"]
             if ready:
                 self.started = True
                 self.get_logger().info(f"graph ready: {'t = 0' if self.lockstep else 'streaming'}")

@@ -46,7 +46,7 @@ setup(
     entry_points={
         "console_scripts": [
             "dar-sim = dar_sim.cli:main",
-            "dar-bench = dar_sim.bench:main",
+            "dar-bench = dar_sim.bench.cli:main",
             "dar-ablation = dar_sim.ablation:main",
             "dar-tune = dar_sim.tune.cli:main",
             "dar-compare = dar_sim.compare:main",

@@ -124,7 +124,7 @@ def freeze_figures(bag: Path, at_s: float, freeze_s: float, offline_run, delay_s
     states if that is over half of ``freeze_s`` (a stopped plant or
     controller), not at ``at_s`` (the harness's clock, from the planner's log
     stamp, was 0.8 s off the plant's in some runs)."""
-    from dar_sim.rt_bench import load_session_run
+    from dar_sim.bench.sessions import load_session_run
 
     run, short = load_session_run(bag)
     # a recording short of the run has a late t = 0: the windows below would sit on other

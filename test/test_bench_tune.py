@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from dar_sim import bench
+from dar_sim.bench import cli as bench
 
 
 def test_tune_evaluations_are_the_runs_of_a_real_study():

@@ -399,7 +399,7 @@ def test_device_adjusts_rate_and_never_raises_watchdog():
 def test_core_imports_without_rclpy():
     code = ("import sys; sys.modules['rclpy'] = None\n"
             "import dar_control.hardware.bridge_core, dar_control.hardware.session, "
-            "dar_control.hardware.transport, dar_control.hardware.bench, dar_sim.myrio_emulator\n"
+            "dar_control.hardware.transport, dar_sim.bench.bridge, dar_sim.myrio_emulator\n"
             "print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

@@ -131,11 +131,11 @@ def test_session_nodes_carry_the_loop_over_udp_loopback_not_shared_memory(ros_en
     gives the SHM port back. Discovery is unchanged (LOCALHOST)."""
     import time
 
-    from dar_sim.ros_bench import HERE
+    from dar_sim.bench.graph import MEMBER
     from dar_sim.session import session_env
 
     env, _ = session_env({**ros_env.env, "DAR_DDS_TRANSPORT": transport})
-    p = ros_env.start([sys.executable, str(HERE), "_loop_pub", "--rate", "100", "--executor", "events"],
+    p = ros_env.start([*MEMBER, "_loop_pub", "--rate", "100", "--executor", "events"],
                       name=f"pub_{transport}", extra_env={k: v for k, v in env.items() if k not in ros_env.env})
     deadline = time.monotonic() + 60.0
     while time.monotonic() < deadline and len(_dds_threads(p.pid)["udp"]) < 2:   # metatraffic + data

@@ -193,7 +193,9 @@ def test_records_malformed_messages_as_sent_and_survives_them(ros_env, ros):
 def _pump(ros_env, ros, count, **params):
     out, go = ros_env.tmp_path / "bag", ros_env.tmp_path / "go"
     rec = _start(ros_env, ros, out, report_period_s=0.1, **params)
-    pump = ros_env.start(ros["recorder"].pump_argv(count, 1000.0, ALL, go_file=go), name="pump")
+    from dar_sim.bench.recorder import pump_argv
+
+    pump = ros_env.start(pump_argv(count, 1000.0, ALL, go_file=go), name="pump")
     _wait_matched(rec, ros, ALL)   # both sides matched: nothing is sent into the void
     go.touch()
     pump.wait_for_output("sent ", timeout=30.0)

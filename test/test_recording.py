@@ -21,7 +21,7 @@ from mcap.stream_reader import StreamReader
 from rosbags.highlevel import AnyReader, AnyReaderError
 
 from dar_control.errors import BagError, DomainError
-from dar_control.recording import (BagWriter, TruncatedBagWarning, bench_writer, msgdefs, qos_profile,
+from dar_control.recording import (BagWriter, TruncatedBagWarning, msgdefs, qos_profile,
                                    read_config, read_messages, read_topic_arrays, recover_bag)
 from dar_control.recording import recover as recover_mod
 
@@ -287,6 +287,8 @@ def test_core_imports_without_rclpy(tmp_path):
 
 
 def test_bench_writer_is_fast_enough():
+    from dar_sim.bench.writer import bench_writer
+
     assert bench_writer(20_000) > 5_000  # 5 topics at 1 kHz; measured ~1e5-2e5 msg/s
 
 

@@ -198,7 +198,8 @@ def test_recorder_finishes_its_bag_through_a_second_and_third_signal(ros_env, tm
     exit 0, no traceback, the bag complete and readable."""
     from rosbags.highlevel import AnyReader
 
-    from dar_control.nodes.recorder import matched_topics, pump_argv, received_count, recorder_argv
+    from dar_control.nodes.recorder import matched_topics, received_count, recorder_argv
+    from dar_sim.bench.recorder import pump_argv
     from dar_control.recording.run_io import read_config
 
     config = {f"key_{i:05d}": {"values": list(range(8)), "text": "x" * 20} for i in range(1500)}

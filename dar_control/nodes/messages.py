@@ -375,7 +375,7 @@ def read_joint_state(msg: JointState, required: Sequence[str] = ("position", "ve
 # ------------------------------------------------------------ raw (CDR) reads
 # A subscription that hands rclpy's Python message to the callback costs
 # ~75 us more per message here than one that hands the serialized bytes
-# (measured: ``python -m dar_sim.ros_bench reads``). The readers below take the bytes: a message
+# (measured: ``python -m dar_sim.bench.graph reads``). The readers below take the bytes: a message
 # laid out like the ones our nodes publish (the same names, every array full,
 # no frame_id, little-endian CDR) is read at fixed offsets, its layout bytes
 # (msgdefs.parse_*: counts and strings, not padding) compared with a

@@ -12,7 +12,7 @@ accepted by ``BagWriter.write_message`` if rclpy is installed).
 """
 from dar_control.recording import msgdefs
 from dar_control.recording.bag import (ARRAY_TYPES, CONFIG_RECORD, BagWriter, Scan, SignalInterrupt, TopicArrays,
-                                       TruncatedBagWarning, bench_writer, mcap_files, qos_profile,
+                                       TruncatedBagWarning, mcap_files, qos_profile,
                                        raise_on_signals, read_config, read_messages, read_topic_arrays)
 
 
@@ -25,6 +25,6 @@ def __getattr__(name: str):  # recover is imported lazily so `python -m dar_cont
 
 __all__ = [
     "ARRAY_TYPES", "CONFIG_RECORD", "BagWriter", "RecoveryReport", "Scan", "SignalInterrupt", "TopicArrays",
-    "TruncatedBagWarning", "bench_writer", "mcap_files", "msgdefs", "qos_profile", "raise_on_signals",
+    "TruncatedBagWarning", "mcap_files", "msgdefs", "qos_profile", "raise_on_signals",
     "read_config", "read_messages", "read_topic_arrays", "recover_bag",
 ]

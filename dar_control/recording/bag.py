@@ -39,9 +39,7 @@ import os
 import shutil
 import signal
 import struct
-import tempfile
 import threading
-import time
 import warnings
 import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -716,23 +714,6 @@ def _version() -> str:
         return version("dar_aifo")
     except Exception:  # noqa: BLE001 - not installed: a source checkout
         return "0+unknown"
-
-
-def bench_writer(n: int = 100_000, *, topics: int = 5, directory: str | os.PathLike[str] | None = None) -> float:
-    """Messages per second through BagWriter.write (172-byte JointStates, ``topics`` channels, close included)."""
-    enc = msgdefs.JointStateEncoder(["q1", "q2", "q3", "q4"])
-    data = enc.encode(0, np.zeros(4), np.zeros(4), np.zeros(4))
-    names = [f"/dar/bench_{i}" for i in range(topics)]
-    with tempfile.TemporaryDirectory(dir=directory) as tmp:
-        bag = BagWriter(Path(tmp) / "bench")
-        for name in names:
-            bag.add_topic(name, msgdefs.JOINT_STATE)
-        t0 = time.perf_counter()
-        write = bag.write
-        for i in range(n):
-            write(names[i % topics], data, 1_000_000 * i)
-        bag.close()
-        return n / (time.perf_counter() - t0)
 
 
 # --------------------------------------------------------------------------- reading

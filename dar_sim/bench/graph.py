@@ -21,7 +21,7 @@ VM stalls now and then, so realtime figures need a bare run beside them).
 
 Every process runs through :func:`dar_control.nodes.runtime.run_node` (so the
 figures include our spinning and signal handling), on a freshly leased
-ROS_DOMAIN_ID with LOCALHOST discovery. Run ``python -m dar_sim.ros_bench
+ROS_DOMAIN_ID with LOCALHOST discovery. Run ``python -m dar_sim.bench.graph
 all`` (or ``ring`` / ``loop`` / ``reads``, ``--executor events|single|both``);
 each function returns a dict of figures.
 """
@@ -39,7 +39,8 @@ from typing import Any
 
 import numpy as np
 
-HERE = Path(__file__).resolve()
+#: how a member process is started: this module, by name
+MEMBER = (sys.executable, "-m", "dar_sim.bench.graph")
 LOOP_TOPIC = "/bench/loop"
 EXECUTORS = ("events", "single")
 
@@ -60,7 +61,7 @@ def _run_members(members: list[list[str]], result_path: Path, timeout_s: float,
             env = ros_env_vars(lease.domain_id)
         env = {**env, "ROS_LOG_DIR": logs}
         apply_transport(env)           # the sessions' DDS transport (DAR_DDS_TRANSPORT; dar_control/dds.py)
-        procs = [subprocess.Popen([sys.executable, str(HERE), *m], env=env, stdin=subprocess.DEVNULL,
+        procs = [subprocess.Popen([*MEMBER, *m], env=env, stdin=subprocess.DEVNULL,
                                   stdout=subprocess.PIPE, stderr=subprocess.STDOUT, start_new_session=True)
                  for m in members]
         try:

@@ -68,7 +68,7 @@ class SoakMonitor:
         self._last: dict | None = None
 
     def __call__(self, procs) -> None:
-        from .session import _sim_time
+        from ..session import _sim_time
 
         now = time.monotonic()
         plant = procs[1]
@@ -169,8 +169,8 @@ def soak(sim_seconds: float, mode: str = "lockstep", record_dir: str | os.PathLi
     """One soak session (see the module doc); returns its figures."""
     import tempfile
 
-    from .scenario import RunOptions, build_scenario
-    from .session import run_session
+    from ..scenario import RunOptions, build_scenario
+    from ..session import run_session
 
     opts = RunOptions(duration=sim_seconds)
     dt = build_scenario(opts).dt

@@ -30,10 +30,10 @@ from typing import Sequence
 
 import numpy as np
 
-from . import protocol as P
-from .bridge_core import Actuator
-from .session import HostSession, SessionConfig
-from .transport import SerialLink
+from dar_control.hardware import protocol as P
+from dar_control.hardware.bridge_core import Actuator
+from dar_control.hardware.session import HostSession, SessionConfig
+from dar_control.hardware.transport import SerialLink
 
 _Q0 = np.array([0.0, 5 * np.pi / 6, np.pi, -5 * np.pi / 6])
 

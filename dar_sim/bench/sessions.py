@@ -110,7 +110,7 @@ class _RecorderFreeze:
         self.thread: threading.Thread | None = None
 
     def __call__(self, procs) -> None:
-        from .session import _sim_time
+        from ..session import _sim_time
 
         if self.thread is None and _sim_time(procs[1].log) >= self.at_s:
             pid = next(p.proc.pid for p in procs if p.name == "recorder")
@@ -130,8 +130,8 @@ def judge_session(duration: float = 30.0, plant: str = "sim", out_dir: str | os.
                   transport: str | None = None, freeze_recorder_s: float = 0.0, freeze_at_s: float = 1.0,
                   offline: dict | None = None) -> dict:
     """One realtime session and its figures (see the module doc)."""
-    from .scenario import RunOptions
-    from .session import run_session
+    from ..scenario import RunOptions
+    from ..session import run_session
 
     opts = RunOptions(duration=duration)
     offline = offline if offline is not None else offline_reference(duration)
@@ -177,8 +177,8 @@ def load_session_run(bag) -> tuple:
 
 def offline_reference(duration: float) -> dict:
     """The offline run's max |e| over the last second before the grasp."""
-    from .offline import run_offline
-    from .scenario import RunOptions, build_scenario
+    from ..offline import run_offline
+    from ..scenario import RunOptions, build_scenario
 
     run = run_offline(build_scenario(RunOptions(duration=duration))).run
     return {"max_e_last_s_deg": max_error_before_grasp(run), "max_e_deg": float(np.degrees(np.abs(run.e).max()))}

@@ -32,7 +32,7 @@ lockstep_steps_per_s, bare_ring_steps_per_s, lockstep_cpu_us_per_step
     steps per second of the full node graph in lockstep (4 processes:
     plant, fault injector, controller, planner; from the plant's progress
     log) and laps per second of a bare 4-process rclpy ring with no work,
-    measured in the same run (dar_sim.ros_bench); the graph's CPU per step
+    measured in the same run (dar_sim.bench.graph); the graph's CPU per step
     (the four processes, /proc): this VM's speed drifts by up to 2x within
     an hour with no steal shown, and CPU per step drifts less.
 lockstep_to_ring_ratio
@@ -41,7 +41,7 @@ lockstep_to_ring_ratio
 realtime_on_time_fraction_500hz / _1khz, bare_loop_on_time_fraction_500hz / _1khz
     fraction of /dar/joint_states intervals within ±20 % of the period with
     the graph in realtime mode, beside a bare two-process timer loop, both
-    timed by the same subscriber process (ros_bench, after 50 start-up
+    timed by the same subscriber process (bench.graph, after 50 start-up
     messages; the graph was timed by an in-process Python-executor probe
     before, whose own jitter halved its figure: 0.30-0.34 against 0.64-0.74
     at 1 kHz, same hour): this VM stalls 100-300 ms a few times a minute, so
@@ -60,7 +60,7 @@ lockstep_hypervisor_steal, realtime_hypervisor_steal
     realtime pairs (/proc/stat): high values void the figures; low ones do not
     prove a quiet host (slow phases here showed none).
 recorder_msgs_per_s, bridge_frames_per_s, bridge_round_trip_us_p99
-    the recorder node and the myRIO bridge (when those modules are present).
+    the recorder node and the myRIO bridge (dar_sim.bench.recorder, .bridge).
 """
 from __future__ import annotations
 
@@ -77,7 +77,7 @@ from dar_control.realtime import DEFAULT_PRIORITY
 
 
 def _controller():
-    from .scenario import RunOptions, build_scenario
+    from ..scenario import RunOptions, build_scenario
 
     scn = build_scenario(RunOptions())
     return scn, scn.make_controller()
@@ -136,8 +136,8 @@ def bench_full_memory_gl(n: int = 100_000, probe: int = 200) -> dict:
 
 
 def bench_offline() -> dict:
-    from .offline import run_offline
-    from .scenario import RunOptions, build_scenario
+    from ..offline import run_offline
+    from ..scenario import RunOptions, build_scenario
 
     scn = build_scenario(RunOptions())
     run_offline(build_scenario(RunOptions(duration=0.05)))  # JIT warm-up
@@ -148,8 +148,8 @@ def bench_offline() -> dict:
 
 def bench_fast_loop(repeats: int = 5) -> dict:
     """The compiled loop's overhead over its kernels (fastloop.loop_overhead) on the default scenario."""
-    from . import fastloop
-    from .scenario import RunOptions, build_scenario
+    from .. import fastloop
+    from ..scenario import RunOptions, build_scenario
 
     return fastloop.loop_overhead(build_scenario(RunOptions()), repeats=repeats)
 
@@ -161,8 +161,8 @@ def bench_tune(trials: int = 60, jobs: int = 2, *, n_random: int = 7, duration: 
     random scenarios of the whole path)."""
     import tempfile
 
-    from .tune.runner import tune
-    from .tune.study import TuneConfig
+    from ..tune.runner import tune
+    from ..tune.study import TuneConfig
 
     with tempfile.TemporaryDirectory(prefix="dar_bench_tune_") as tmp:
         res = tune(TuneConfig(controller="scheme2-adaptive", out=tmp, trials=trials, jobs=jobs, n_random=n_random,
@@ -193,7 +193,7 @@ def _graph(mode: str, seconds: float, rate_hz: float = 1000.0, rt_priority: int 
     import contextlib
     import tempfile
 
-    from .session import NodeProc, _exe, _ros_args, device_priority, session_env
+    from ..session import NodeProc, _exe, _ros_args, device_priority, session_env
 
     @contextlib.contextmanager
     def run():
@@ -267,15 +267,15 @@ def bench_realtime(rate_hz: float, seconds: float = 5.0, tolerance: float = 0.2,
                    rt_priority: int = 0) -> float | None:
     """On-time fraction of /dar/joint_states intervals with the graph in
     realtime mode, timed by the bare loop's own subscriber process
-    (ros_bench.loop_on_time_fraction, after the same 50 start-up messages,
+    (graph.loop_on_time_fraction, after the same 50 start-up messages,
     at the plant's priority, as the bare loop), so the two figures differ by
     the loop only."""
-    from . import ros_bench
-    from .session import device_priority
+    from . import graph
+    from ..session import device_priority
 
     with _graph("realtime", seconds + 30.0, rate_hz, rt_priority) as (env, procs):
         try:
-            res = ros_bench.loop_on_time_fraction("/dar/joint_states", rate_hz, seconds, tolerance=tolerance,
+            res = graph.loop_on_time_fraction("/dar/joint_states", rate_hz, seconds, tolerance=tolerance,
                                                   env=env, rt_priority=device_priority(rt_priority))
         except RuntimeError:
             return None
@@ -301,13 +301,13 @@ def bench_ros(pairs: int = 5, rt_priority: int = DEFAULT_PRIORITY, idle_poll: bo
 
     from dar_control.realtime import CpusAwake
 
-    from . import ros_bench
-    from .session import cpu_times, device_priority, steal_fraction
+    from . import graph
+    from ..session import cpu_times, device_priority, steal_fraction
 
     before = cpu_times()
     ring, lock, cpu = [], [], []
     for _ in range(pairs):
-        ring.append(ros_bench.bare_ring_steps_per_s(steps=3000)["steps_per_s"])
+        ring.append(graph.bare_ring_steps_per_s(steps=3000)["steps_per_s"])
         res = bench_lockstep()
         lock.append(res["lockstep_steps_per_s"])
         cpu.append(res.get("lockstep_cpu_us_per_step"))
@@ -317,17 +317,17 @@ def bench_ros(pairs: int = 5, rt_priority: int = DEFAULT_PRIORITY, idle_poll: bo
            "lockstep_hypervisor_steal": steal_fraction(before, cpu_times())}
     before = cpu_times()
     for hz, tag in ((500.0, "500hz"), (1000.0, "1khz")):
-        bare, graph = [], []
+        bare, looped = [], []
         for _ in range(pairs):
             with CpusAwake() if idle_poll else contextlib.nullcontext():
                 # the bare loop at the plant's priority: it stands for the clock source
-                bare.append(ros_bench.bare_loop_on_time_fraction(hz, rt_priority=device_priority(rt_priority))
+                bare.append(graph.bare_loop_on_time_fraction(hz, rt_priority=device_priority(rt_priority))
                             ["on_time_fraction"])
-                graph.append(bench_realtime(hz, rt_priority=rt_priority))
+                looped.append(bench_realtime(hz, rt_priority=rt_priority))
         out[f"bare_loop_on_time_fraction_{tag}"] = _median(bare)
-        out[f"realtime_on_time_fraction_{tag}"] = _median(graph)
+        out[f"realtime_on_time_fraction_{tag}"] = _median(looped)
         out[f"realtime_on_time_gap_pp_{tag}"] = _median([100.0 * (a - b) if a is not None and b is not None else None
-                                                        for a, b in zip(bare, graph)])
+                                                        for a, b in zip(bare, looped)])
     out["realtime_hypervisor_steal"] = steal_fraction(before, cpu_times())
     out["ros_pairs"] = pairs
     out["realtime_rt_priority"] = rt_priority
@@ -342,20 +342,11 @@ def _median(values: list) -> float | None:
 
 
 def bench_optional() -> dict:
-    out = {}
-    try:
-        from dar_control.nodes.recorder import record_bench
+    """The recorder node and the myRIO bridge under load (:mod:`.recorder`, :mod:`.bridge`)."""
+    from .bridge import bridge_bench
+    from .recorder import record_bench
 
-        out["recorder_msgs_per_s"] = record_bench(5.0)
-    except ImportError:
-        pass
-    try:
-        from dar_control.hardware.bench import bridge_bench
-
-        out.update(bridge_bench(5.0))
-    except ImportError:
-        pass
-    return out
+    return {"recorder_msgs_per_s": record_bench(5.0), **bridge_bench(5.0)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -374,7 +365,7 @@ def main(argv: list[str] | None = None) -> int:
                    "bare-loop latency and lockstep steps/s over UDP loopback (the sessions' default) and over "
                    "shared memory, in --pairs interleaved pairs (bench_transports)")
     p.add_argument("--realtime-sessions", type=int, default=None, metavar="N", help="only N consecutive realtime "
-                   "sessions judged as issue 13 asks (dar_sim.rt_bench: max gap after the first torque, max |e| "
+                   "sessions judged as issue 13 asks (dar_sim.bench.sessions: max gap after the first torque, max |e| "
                    "before the grasp against offline, steal); with --session-duration, --plant, --transport, "
                    "--freeze-recorder")
     p.add_argument("--session-duration", type=float, default=30.0, metavar="S",
@@ -385,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--freeze-recorder", type=float, default=0.0, metavar="S", help="--realtime-sessions: the "
                    "stall reproduction, SIGSTOP the recorder S seconds once the plant has run 1 s")
     p.add_argument("--soak", type=float, default=None, metavar="S", help="only a soak run of S simulated seconds "
-                   "(dar_sim.soak: per-node RSS, CPU per tick per minute, stalls > 10 ms, messages lost)")
+                   "(dar_sim.bench.soak: per-node RSS, CPU per tick per minute, stalls > 10 ms, messages lost)")
     p.add_argument("--soak-mode", choices=("lockstep", "realtime"), default="lockstep",
                    help="--soak: the session's mode (default: %(default)s)")
     p.add_argument("--tune-trials", type=int, default=60, metavar="N", help="trials of the tune_evaluations_per_s "
@@ -422,14 +413,14 @@ def main(argv: list[str] | None = None) -> int:
 def _sessions_main(a: argparse.Namespace) -> int:
     """``--realtime-sessions N`` or ``--soak S``: print per-session lines and a JSON summary."""
     if a.realtime_sessions is not None:
-        from . import rt_bench
+        from . import sessions
 
         if a.realtime_sessions < 1:
             print(f"dar-bench: error: --realtime-sessions {a.realtime_sessions} must be at least 1", file=sys.stderr)
             return 2
-        rows = rt_bench.realtime_sessions(a.realtime_sessions, a.session_duration, a.plant, None, a.transport,
+        rows = sessions.realtime_sessions(a.realtime_sessions, a.session_duration, a.plant, None, a.transport,
                                           a.freeze_recorder, progress=lambda s: print(s, flush=True))
-        out = {"rows": rows, "summary": rt_bench.summary(rows)}
+        out = {"rows": rows, "summary": sessions.summary(rows)}
         print(json.dumps(out["summary"]))
     else:
         from . import soak
@@ -450,16 +441,16 @@ def bench_transports(pairs: int = 3) -> dict:
     sessions' transport, dar_control/dds.py) and over shared memory, in
     ``pairs`` interleaved (udp, shm) pairs; medians. What moving the loop off
     SHM costs: ``transport_shm_to_udp_lockstep`` is shm / udp steps per second."""
-    from . import ros_bench
-    from .rt_bench import dds_transport
+    from . import graph
+    from .sessions import dds_transport
 
     got: dict[str, dict[str, list]] = {t: {"ring": [], "lat50": [], "lat99": [], "lock": [], "cpu": []}
                                        for t in ("udp", "shm")}
     for _ in range(pairs):
         for t in ("udp", "shm"):
             with dds_transport(t):
-                got[t]["ring"].append(ros_bench.bare_ring_steps_per_s(steps=3000)["steps_per_s"])
-                loop = ros_bench.bare_loop_on_time_fraction(1000.0)
+                got[t]["ring"].append(graph.bare_ring_steps_per_s(steps=3000)["steps_per_s"])
+                loop = graph.bare_loop_on_time_fraction(1000.0)
                 got[t]["lat50"].append(loop.get("latency_p50_us"))
                 got[t]["lat99"].append(loop.get("latency_p99_us"))
                 res = bench_lockstep()

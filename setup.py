@@ -58,7 +58,7 @@ setup(
             "plant = dar_sim.nodes.plant:main",
             "recorder = dar_control.nodes.recorder:main",
             "myrio_bridge = dar_control.hardware.bridge_node:main",
-            "dar-myrio-emulator = dar_sim.myrio_emulator:main",
+            "dar-myrio-emulator = dar_sim.myrio.emulator:main",
             "dar-analyze = dar_control.analysis.cli:main",
             "dar-play = dar_control.nodes.player:main",
             "player = dar_control.nodes.player:main",

@@ -3,7 +3,7 @@
     python -m dar_sim.rig --filter observer --delay-ms 1-8       # one run, prints steady max |e| per phase
 
 Per 1 ms tick: the host's frames reach the emulated myRIO
-(:class:`~dar_sim.myrio_device.DeviceSession`), the plant advances with the
+(:class:`~dar_sim.myrio.device.DeviceSession`), the plant advances with the
 torque its duties produce, the device samples the encoders and answers, the
 host (:class:`~dar_control.hardware.session.HostSession`, what the bridge node
 runs) decodes and filters the state, and the controller and fault injector
@@ -26,7 +26,7 @@ from dar_control.analysis.run import RunData
 from dar_control.hardware.bridge_core import Actuator
 from dar_control.hardware.session import FEEDBACK_FILTERS, HostSession, SessionConfig
 
-from .myrio_device import DeviceSession
+from .myrio.device import DeviceSession
 from .scenario import RunOptions, Scenario, build_scenario
 
 _MS = 1_000_000

@@ -1,6 +1,6 @@
 """The myRIO bridge's core without ROS and without a port: calibration round
 trips, the torque -> PWM map and its saturation, back-off and clock mapping,
-and the host session driven against the device session (dar_sim.myrio_device)
+and the host session driven against the device session (dar_sim.myrio.device)
 on a simulated clock."""
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, DUTY_SCALE, 
                                               JointCalibration, LinkState, TorquePwmMap, actuator_from_params,
                                               load_hardware_yaml)
 from dar_control.hardware.session import HostSession, SessionConfig
-from dar_sim.myrio_device import DeviceSession
+from dar_sim.myrio.device import DeviceSession
 
 Q0 = np.array([0.0, 5 * math.pi / 6, math.pi, -5 * math.pi / 6])
 MS = 1_000_000
@@ -399,7 +399,7 @@ def test_device_adjusts_rate_and_never_raises_watchdog():
 def test_core_imports_without_rclpy():
     code = ("import sys; sys.modules['rclpy'] = None\n"
             "import dar_control.hardware.bridge_core, dar_control.hardware.session, "
-            "dar_control.hardware.transport, dar_sim.bench.bridge, dar_sim.myrio_emulator\n"
+            "dar_control.hardware.transport, dar_sim.bench.bridge, dar_sim.myrio.emulator\n"
             "print('ok')")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert out.returncode == 0, out.stderr

@@ -1,5 +1,5 @@
 """The myRIO link with real processes over a real pty: the emulator
-(``python -m dar_sim.myrio_emulator --pty``, its own pty pair and a symlink to
+(``python -m dar_sim.myrio.emulator --pty``, its own pty pair and a symlink to
 the slave), a raw protocol host, the bridge's ROS-free transport, and the
 ``myrio_bridge`` node (marker ``ros``). Every wait polls with a timeout.
 
@@ -28,7 +28,7 @@ from dar_control.hardware import protocol as P
 from dar_control.hardware.bridge_core import BRIDGE_STATUS_FIELDS, Actuator, Backoff, LinkState
 from dar_control.hardware.session import HostSession
 from dar_control.hardware.transport import SerialLink
-from dar_sim.myrio_emulator import write_control
+from dar_sim.myrio.link import write_control
 from ros_harness import REPO, NodeProcess, wait_until
 
 Q0 = np.array([0.0, 5 * math.pi / 6, math.pi, -5 * math.pi / 6])
@@ -42,7 +42,7 @@ class Emulator:
         self.link = tmp_path / "myrio"
         self.status_path = tmp_path / "emu_status.json"
         self.control_path = tmp_path / "emu_control.json"
-        argv = [sys.executable, "-m", "dar_sim.myrio_emulator", "--pty", "--link", str(self.link),
+        argv = [sys.executable, "-m", "dar_sim.myrio.emulator", "--pty", "--link", str(self.link),
                 "--status-file", str(self.status_path), "--control", str(self.control_path), *args]
         self.proc = start(argv, name="emulator") if start else \
             NodeProcess(argv, dict(os.environ), tmp_path / "emulator.log")
@@ -187,7 +187,7 @@ def test_emulator_survives_garbage_and_corrupted_frames_from_the_host(emulator):
 @pytest.mark.realtime
 def test_emulator_link_file_and_sigusr1_silence(tmp_path):
     link_file = tmp_path / "myrio.path"
-    argv = [sys.executable, "-m", "dar_sim.myrio_emulator", "--pty", "--link-file", str(link_file),
+    argv = [sys.executable, "-m", "dar_sim.myrio.emulator", "--pty", "--link-file", str(link_file),
             "--silence-s", "0.5"]
     proc = NodeProcess(argv, dict(os.environ), tmp_path / "emulator.log")
     try:

@@ -1,4 +1,4 @@
-"""docs/myrio_protocol.md against the emulated myRIO (dar_sim.myrio_device) and the codec:
+"""docs/myrio_protocol.md against the emulated myRIO (dar_sim.myrio.device) and the codec:
 the points issue 15 found open or contradicted, and the corner cases of §4-7 settled in §11.
 
 The device is driven frame by frame on a simulated clock; its answers are decoded
@@ -14,7 +14,7 @@ import pytest
 from dar_control.hardware import protocol as P
 from dar_control.hardware.protocol import (Command, CommandFlags, Heartbeat, Hello, HelloAck, LinkConfig, Nack,
                                            NackCode, Rejected, State, StreamDecoder, encode, payload_fault)
-from dar_sim.myrio_device import DeviceSession
+from dar_sim.myrio.device import DeviceSession
 
 ENC = (0, 0, 0, 0)
 CMD = struct.Struct("<BB4h")

@@ -156,7 +156,7 @@ def test_second_and_third_signal_do_not_cut_a_nodes_clean_up_short(ros_env, tmp_
 
     link = tmp_path / "myrio"
     status = tmp_path / "emu.json"
-    emu = ros_env.start([sys.executable, "-m", "dar_sim.myrio_emulator", "--pty", "--link", str(link),
+    emu = ros_env.start([sys.executable, "-m", "dar_sim.myrio.emulator", "--pty", "--link", str(link),
                          "--status-file", str(status)], name="emulator")
     emu.wait_for_output("serving", timeout=120.0)
     rt = ["-p", "mode:=realtime"]

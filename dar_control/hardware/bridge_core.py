@@ -2,7 +2,7 @@
 of the link (session state machine, reconnect back-off). No ROS, no port.
 
 Used by the ``myrio_bridge`` node (through :mod:`.transport`, which owns the
-serial port) and, inverted, by the myRIO emulator (``dar_sim.myrio_emulator``),
+serial port) and, inverted, by the myRIO emulator (``dar_sim.myrio.emulator``),
 so the two ends always agree on the calibration.
 
 Angles (DESIGN §8). Channel i (0..3) carries encoder counts c_i. The joint-

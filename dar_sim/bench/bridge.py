@@ -1,6 +1,6 @@
 """``bridge_bench``: the bridge's link figures over a real pty (for ``dar-bench``).
 
-A myRIO emulator process (``python -m dar_sim.myrio_emulator --pty``; started
+A myRIO emulator process (``python -m dar_sim.myrio.emulator --pty``; started
 as a program, so dar_control still imports nothing from dar_sim) serves a pty;
 the bridge's ROS-free core (:class:`~.transport.SerialLink` +
 :class:`~.session.HostSession`, the same objects the node runs) drives it in
@@ -57,7 +57,7 @@ def bridge_bench(seconds: float = 5.0, *, state_rate_hz: int = 1000,
     also the whole diagnostics window and the emulator's tick statistics)."""
     tmp = Path(tempfile.mkdtemp(prefix="dar_bridge_bench_"))
     link_path = tmp / "myrio"
-    argv = list(emulator_argv or [sys.executable, "-m", "dar_sim.myrio_emulator"])
+    argv = list(emulator_argv or [sys.executable, "-m", "dar_sim.myrio.emulator"])
     argv += ["--pty", "--link", str(link_path), "--status-file", str(tmp / "status.json"), "--no-object"]
     log = open(tmp / "emulator.log", "wb")
     proc = subprocess.Popen(argv, stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,

@@ -36,7 +36,7 @@ from rosbags.highlevel import AnyReader
 
 from dar_control.errors import BagError
 from dar_control.recording import BagWriter, SignalInterrupt, msgdefs, raise_on_signals
-from dar_control.recording import bag as bagmod
+from dar_control.recording import writer as bagmod
 
 #: the run: a Clock flushed by flush(), a JointState that fills a chunk (flushed by write),
 #: a Clock flushed by close()

@@ -25,7 +25,8 @@ heights; only its gradient G enters the dynamics.
 Speed: the hot functions are ``numba.njit(cache=True)`` kernels over plain
 float64 arrays and the packed parameter vector ``P = pack(robot)``; they write
 into caller-provided ``out`` arrays. :class:`DualArmModel` is the validated,
-allocating API for everything else.
+allocating API for everything else. The kernels and the API over them stay
+one module (past 500 lines): each API method is the kernel's checked twin.
 
 Packed parameter layout (float64, length :data:`P_SIZE` = 22)::
 

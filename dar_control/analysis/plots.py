@@ -21,7 +21,9 @@ function                    paper
 
 Plain matplotlib with the Agg backend, no rclpy (STYLE §1). Figures are
 created with :class:`matplotlib.figure.Figure` directly (no pyplot state), so
-they are safe in worker processes and are garbage-collected.
+they are safe in worker processes and are garbage-collected. One module past
+500 lines: the figures share the phase shading, fault marks and legends,
+and the table above is the reader's map of it.
 """
 from __future__ import annotations
 

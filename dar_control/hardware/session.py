@@ -19,6 +19,9 @@ effort is younger than ``command_timeout_ms`` (stale commands disable the
 outputs; fresh ones resume). ``estop`` latches the myRIO's ESTOP. A latch is
 cleared only on a rising edge of ``enabled`` (an operator action), except a
 WATCHDOG latch with ``rearm_after_watchdog`` (the host itself stalled).
+
+One state machine, one module (just past 500 lines): its rules read
+together against §5 of the protocol document.
 """
 from __future__ import annotations
 

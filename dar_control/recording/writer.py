@@ -216,7 +216,9 @@ class BagWriter:
         self._chunk = bytearray()
         self._idx: list[tuple[int, int, int, int]] = []   # (channel, log time, offset, end) per message
         self._stats = _Stats()
-        self._chunk_indexes: list[ChunkIndex] = []
+        # the chunk indexes for the summary, as record bytes: a ChunkIndex object is ~830 B of
+        # memory against ~190 (at 7 x 1 kHz, 22 chunks/s: 66 MiB an hour as objects)
+        self._chunk_indexes: list[bytes] = []
         self._metadata_indexes: list[MetadataIndex] = []
         header = _MAGIC + _record_bytes(Header(profile="ros2", library=f"dar_aifo/{_version()}"))
         self._run(lambda: _tx(0, header) if self._pos == 0 else None)
@@ -435,7 +437,8 @@ class BagWriter:
             message_index_offsets=index_offsets, message_index_length=pos - start - len(chunk),
             compression=self._compression, compressed_size=len(compressed), uncompressed_size=len(data))
         new = _Stats(counts, t0 if stats.start is None else min(stats.start, t0), max(stats.end, t1))
-        return _tx(start, b"".join(parts), (indexes, len(indexes), index), _stats=new, _chunk=bytearray(), _idx=[])
+        return _tx(start, b"".join(parts), (indexes, len(indexes), _record_bytes(index)), _stats=new,
+                   _chunk=bytearray(), _idx=[])
 
     # ------------------------------------------------------------------ close
     @property
@@ -543,7 +546,7 @@ class BagWriter:
             if records:
                 group_start = len(body)
                 for r in records:
-                    body += _record_bytes(r)
+                    body += r if isinstance(r, bytes) else _record_bytes(r)
                 offsets.append(SummaryOffset(group_opcode=opcode, group_start=start + group_start,
                                              group_length=len(body) - group_start))
         offset_start = start + len(body)

@@ -61,6 +61,9 @@ lockstep_hypervisor_steal, realtime_hypervisor_steal
     prove a quiet host (slow phases here showed none).
 recorder_msgs_per_s, bridge_frames_per_s, bridge_round_trip_us_p99
     the recorder node and the myRIO bridge (dar_sim.bench.recorder, .bridge).
+bag_writer_msgs_per_s, bag_writer_rss_bytes_per_msg
+    BagWriter alone (dar_sim.bench.writer): write rate, and the memory an
+    open bag keeps per message (a long recording's RSS growth).
 """
 from __future__ import annotations
 
@@ -184,7 +187,8 @@ UNITS = {"controller_step_us_p50": "us", "controller_step_us_p99": "us", "contro
          "tune_evaluations_per_s": "runs/s", "tune_trials_per_s": "trials/s", "tune_sim_real_time_factor": "x",
          "tune_wall_s": "s", "tune_trials": "trials", "tune_runs": "runs", "tune_pruned": "trials",
          "tune_jobs": "processes", "lockstep_steps_per_s": "steps/s", "bare_ring_steps_per_s": "laps/s",
-         "lockstep_cpu_us_per_step": "us", "recorder_msgs_per_s": "msg/s"}
+         "lockstep_cpu_us_per_step": "us", "recorder_msgs_per_s": "msg/s", "bag_writer_msgs_per_s": "msg/s",
+         "bag_writer_rss_bytes_per_msg": "B"}
 
 
 def _graph(mode: str, seconds: float, rate_hz: float = 1000.0, rt_priority: int = 0):
@@ -342,11 +346,13 @@ def _median(values: list) -> float | None:
 
 
 def bench_optional() -> dict:
-    """The recorder node and the myRIO bridge under load (:mod:`.recorder`, :mod:`.bridge`)."""
+    """The recorder node and the myRIO bridge under load (:mod:`.recorder`, :mod:`.bridge`), BagWriter alone."""
     from .bridge import bridge_bench
     from .recorder import record_bench
+    from .writer import bench_writer, writer_memory_per_message
 
-    return {"recorder_msgs_per_s": record_bench(5.0), **bridge_bench(5.0)}
+    return {"recorder_msgs_per_s": record_bench(5.0), **bridge_bench(5.0), "bag_writer_msgs_per_s": bench_writer(),
+            "bag_writer_rss_bytes_per_msg": writer_memory_per_message()}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -35,18 +35,17 @@ from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import ConfigError
 from dar_control.model import DualArmModel
-from dar_control.nodes.messages import JointStateMessage, RawArrayReader
+from dar_control.nodes.messages import JointStateMessage, RawArrayReader, RejectCounter, float_array_msg
+from dar_control.nodes.params import ParamSpec, declare_parameters
+from dar_control.nodes.runtime import EXIT_ERROR, request_stop, run_node
 from dar_control.nodes.shared import RT_PRIORITY_SPEC, realtime_priority, scenario_data
+from dar_control.nodes.topics import LATEST_QOS, STATE_QOS, TOPICS
 from dar_control.params import JOINT_NAMES, RobotParams
 from dar_control.hardware import protocol as P
 from dar_control.hardware.bridge_core import (BRIDGE_STATUS_FIELDS, MAPPINGS, NODE_NAME, Actuator, Backoff,
                                               LinkState, actuator_from_params)
 from dar_control.hardware.session import FEEDBACK_FILTERS, HostSession, SessionConfig
 from dar_control.hardware.transport import SerialLink
-from dar_control.nodes.messages import RejectCounter, float_array_msg
-from dar_control.nodes.runtime import EXIT_ERROR, request_stop, run_node
-from dar_control.nodes.topics import LATEST_QOS, STATE_QOS, TOPICS
-from dar_control.nodes.params import ParamSpec, declare_parameters
 
 BRIDGE_STATUS = "/dar/bridge_status"
 STATUS_LABELS = [("field:" + ",".join(BRIDGE_STATUS_FIELDS), len(BRIDGE_STATUS_FIELDS))]

@@ -55,12 +55,11 @@ from dar_control.reentry import Reentry
 from dar_control.recording import layout as L
 from dar_control.trajectory import shift_reference
 
-from .messages import MessageRejected, MonotonicStamp, Reason, RejectCounter
-from .runtime import announced_publisher, run_node
-from .topics import loop_qos, recorded_qos
+from .messages import ArrayMessage, MessageRejected, MonotonicStamp, RawJointStateReader, Reason, RejectCounter
 from .params import ParamSpec, declare_parameters
-from .messages import ArrayMessage, RawJointStateReader
+from .runtime import announced_publisher, run_node
 from .shared import RT_PRIORITY_SPEC, SCENARIO_SPECS, Freshness, realtime_priority, scenario_data
+from .topics import loop_qos, recorded_qos
 
 SPECS = SCENARIO_SPECS + (
     RT_PRIORITY_SPEC,

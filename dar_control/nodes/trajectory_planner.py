@@ -29,12 +29,11 @@ from dar_control.params import RobotParams
 from dar_control.recording import layout as L
 from dar_control.trajectory import PaperTrajectory, PathParams
 
-from .messages import RejectCounter
-from .runtime import announced_publisher, run_node
-from .topics import STATE_QOS, loop_qos
+from .messages import JointStateMessage, RawClockReader, RejectCounter
 from .params import ParamSpec, declare_parameters
-from .messages import JointStateMessage, RawClockReader
+from .runtime import announced_publisher, run_node
 from .shared import RT_PRIORITY_SPEC, SCENARIO_SPECS, realtime_priority, scenario_data
+from .topics import STATE_QOS, loop_qos
 
 SPECS = SCENARIO_SPECS + (
     RT_PRIORITY_SPEC,

@@ -24,12 +24,11 @@ from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
 from dar_control.errors import DarError
-from dar_control.nodes.messages import RejectCounter
-from dar_control.nodes.runtime import announced_publisher, run_node
-from dar_control.nodes.topics import loop_qos, recorded_qos
+from dar_control.nodes.messages import ArrayMessage, RawArrayReader, RawJointStateReader, RejectCounter
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.messages import ArrayMessage, RawArrayReader, RawJointStateReader
+from dar_control.nodes.runtime import announced_publisher, run_node
 from dar_control.nodes.shared import RT_PRIORITY_SPEC, SCENARIO_SPECS, realtime_priority, scenario_data
+from dar_control.nodes.topics import loop_qos, recorded_qos
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
 

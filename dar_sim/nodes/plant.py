@@ -31,12 +31,11 @@ from rosgraph_msgs.msg import Clock
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray
 
-from dar_control.nodes.messages import RejectCounter
-from dar_control.nodes.runtime import announced_publisher, request_stop, run_node
-from dar_control.nodes.topics import loop_qos
+from dar_control.nodes.messages import JointStateMessage, RawArrayReader, RejectCounter
 from dar_control.nodes.params import ParamSpec, declare_parameters
-from dar_control.nodes.messages import JointStateMessage, RawArrayReader
+from dar_control.nodes.runtime import announced_publisher, request_stop, run_node
 from dar_control.nodes.shared import RT_PRIORITY_SPEC, SCENARIO_SPECS, realtime_priority
+from dar_control.nodes.topics import loop_qos
 from dar_control.params import N_JOINTS
 from dar_control.recording import layout as L
 from dar_control.recording.msgdefs import encode_clock

@@ -197,16 +197,19 @@ class Scan:
             return None
         return data
 
+    def _register(self, opcode: int, data: bytes, pos: int, length: int) -> None:
+        """A schema (opcode 3) or channel (4) record at ``pos`` of a chunk's ``data``; others are skipped."""
+        if opcode in (3, 4):
+            rec = (Schema if opcode == 3 else Channel).read(ReadDataStream(BytesIO(data[pos + 9:pos + 9 + length])))
+            (self.schemas if opcode == 3 else self.channels)[rec.id] = rec
+
     def register_in(self, data: bytes) -> None:
         """Register the schema and channel records of one chunk's ``data``, skipping its messages."""
         pos, end, unpack_rec = 0, len(data), _REC.unpack_from
         try:
             while pos < end:
                 opcode, length = unpack_rec(data, pos)
-                if opcode in (3, 4):
-                    rec = (Schema if opcode == 3 else Channel).read(
-                        ReadDataStream(BytesIO(data[pos + 9:pos + 9 + length])))
-                    (self.schemas if opcode == 3 else self.channels)[rec.id] = rec
+                self._register(opcode, data, pos, length)
                 pos += 9 + length
         except (struct.error, McapError, UnicodeDecodeError):
             self.corrupt_chunks += 1
@@ -225,10 +228,7 @@ class Scan:
                     out.append((cid, log, pub, view[pos + 31:pos + 9 + length]))
                 else:
                     opcode, length = unpack_rec(data, pos)
-                    if opcode in (3, 4):
-                        rec = (Schema if opcode == 3 else Channel).read(
-                            ReadDataStream(BytesIO(data[pos + 9:pos + 9 + length])))
-                        (self.schemas if opcode == 3 else self.channels)[rec.id] = rec
+                    self._register(opcode, data, pos, length)
                 pos += 9 + length
         except (struct.error, McapError, UnicodeDecodeError):
             pos = -1

@@ -78,6 +78,8 @@ import numpy as np
 
 from dar_control.realtime import DEFAULT_PRIORITY
 
+from .proc import cpu_seconds
+
 
 def _controller():
     from ..scenario import RunOptions, build_scenario
@@ -225,17 +227,6 @@ def _graph(mode: str, seconds: float, rate_hz: float = 1000.0, rt_priority: int 
     return run()
 
 
-def _cpu_s(pid: int) -> float | None:
-    """User + system CPU time of a process [s] (Linux /proc), None once it is gone."""
-    import os
-
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
-
-
 def bench_lockstep(seconds: float = 4.0) -> dict:
     """Steps per second of the lockstep graph and its CPU per step (all four
     processes, from /proc) between the plant's second and last progress marks."""
@@ -250,7 +241,7 @@ def bench_lockstep(seconds: float = 4.0) -> dict:
             marks = pat.findall(procs[0].log.read_text())
             if len(marks) > seen:
                 seen = len(marks)
-                cpu = [_cpu_s(p.proc.pid) for p in procs]
+                cpu = [cpu_seconds(p.proc.pid) for p in procs]
                 if None not in cpu:
                     samples.append((float(marks[-1][1]), sum(cpu)))
             time.sleep(0.01)

@@ -36,25 +36,9 @@ from pathlib import Path
 
 import numpy as np
 
+from .proc import cpu_seconds, rss_bytes
+
 MIB = 1024.0 * 1024.0
-
-
-def _rss_bytes(pid: int) -> int | None:
-    try:
-        for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-            if line.startswith("VmRSS:"):
-                return int(line.split()[1]) * 1024
-    except OSError:
-        return None
-    return None
-
-
-def _cpu_s(pid: int) -> float | None:
-    try:
-        f = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
-    except OSError:
-        return None
-    return (int(f[11]) + int(f[12])) / os.sysconf("SC_CLK_TCK")
 
 
 class SoakMonitor:
@@ -73,8 +57,8 @@ class SoakMonitor:
         now = time.monotonic()
         plant = procs[1]
         snap = {"wall": now, "sim_t": _sim_time(plant.log),
-                "rss": {p.name: _rss_bytes(p.proc.pid) for p in procs if p.proc is not None},
-                "cpu": {p.name: _cpu_s(p.proc.pid) for p in procs if p.proc is not None}}
+                "rss": {p.name: rss_bytes(p.proc.pid) for p in procs if p.proc is not None},
+                "cpu": {p.name: cpu_seconds(p.proc.pid) for p in procs if p.proc is not None}}
         if None in snap["rss"].values() or None in snap["cpu"].values():
             return                                     # a process is ending: the run is over
         self._last = snap

@@ -12,6 +12,8 @@ import numpy as np
 
 from dar_control.recording import BagWriter, msgdefs
 
+from .proc import rss_bytes
+
 
 def bench_writer(n: int = 100_000, *, topics: int = 5, directory: str | os.PathLike[str] | None = None) -> float:
     """Messages per second through BagWriter.write (172-byte JointStates, ``topics`` channels, close included)."""
@@ -45,14 +47,9 @@ def writer_memory_per_message(n: int = 1_400_000, *, topics: int = 7, chunk_kib:
         write = bag.write
         for i in range(warm):
             write(names[i % topics], data, 1_000_000 * i)
-        r0 = _rss_bytes()
+        r0 = rss_bytes(os.getpid())
         for i in range(warm, warm + n):
             write(names[i % topics], data, 1_000_000 * i)
-        grown = _rss_bytes() - r0
+        grown = rss_bytes(os.getpid()) - r0
         bag.close()
     return grown / n
-
-
-def _rss_bytes() -> int:
-    with open(f"/proc/{os.getpid()}/statm") as f:
-        return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE")

@@ -243,8 +243,8 @@ class MyrioEmulator:
 
 # -------------------------------------------------------------------- CLI
 def build_plant(params: str | None, attach_time: float | None, no_object: bool) -> Any:
-    from .plant import DualArmPlant, PlantConfig
-    from .scenario import RunOptions, build_scenario, lift_time
+    from ..plant import DualArmPlant, PlantConfig
+    from ..scenario import RunOptions, build_scenario, lift_time
     scn = build_scenario(RunOptions(faults="none", params=params))
     at = None if no_object else (lift_time(scn.trajectory) if attach_time is None else attach_time)
     return DualArmPlant(PlantConfig.from_scenario(scn.data, attach_time=at, dt=scn.dt))

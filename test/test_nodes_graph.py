@@ -485,7 +485,8 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
     at normal priority 0 of 3 runs here met it and 2 diverged
     (docs/hardware_bringup.md §4a). This 2-vCPU VM still stalls now and then:
     up to three runs, the first that meets it passes; only a run with more
-    than MAX_STEAL steal gives no verdict (a freeze counts as a failed run)."""
+    than MAX_STEAL steal gives no verdict (a freeze, or a message the recorder
+    lost, counts as a failed run)."""
     import json
     import shutil
     import subprocess
@@ -508,14 +509,21 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
         assert "not matched" not in p.stderr, p.stderr      # the start-up gate passed, not timed out
         m = json.loads(out.read_text())
         arrays = read_topic_arrays(bag, [L.EFFORT_APPLIED, L.FAULT])
-        # the injector publishes both per command (and one more zero torque on exit)
-        assert 0 <= len(arrays[L.EFFORT_APPLIED]) - len(arrays[L.FAULT]) <= 1, "the recorder lost messages"
         if "not permitted" in "".join(f.read_text(errors="replace") for f in (tmp_path / ".rig.logs").glob("*.log")):
             pytest.skip("SCHED_FIFO is not permitted here: the emulated rig runs at normal priority")
         freeze = plant_freeze_s(bag)
         if m["hypervisor_steal"] > MAX_STEAL:      # only steal excuses a run; a freeze is judged (issue 13)
             tries.append(f"no verdict: steal {m['hypervisor_steal']:.0%} (limit {MAX_STEAL:.0%}), "
                          f"longest state gap {freeze * 1e3:.0f} ms")
+            continue
+        # the injector publishes both per command (and one more zero torque on exit): a
+        # recorder that lost some fails the run, as a freeze does (the recorder runs just
+        # below the loop's SCHED_FIFO processes; starved mid-run on a busy host it lost 4
+        # /dar/fault samples of 5,649 in a CI rehearsal)
+        gap = len(arrays[L.EFFORT_APPLIED]) - len(arrays[L.FAULT])
+        if not 0 <= gap <= 1:
+            tries.append(f"the recorder lost messages ({len(arrays[L.EFFORT_APPLIED])} /dar/effort_applied, "
+                         f"{len(arrays[L.FAULT])} /dar/fault)")
             continue
         off = _steady_gap(m, ref)
         print(f"emulated rig: steady max |e| {off:.3f} deg off the direct plant's "
@@ -526,4 +534,4 @@ def test_emulated_rig_tracks_like_the_direct_plant(ros_env, tmp_path):
                      f"longest state gap {freeze * 1e3:.0f} ms, link {m['link']})")
     if all(t.startswith("no verdict") for t in tries):
         pytest.skip("; ".join(tries))
-    pytest.fail(f"no run met {RIG_STEADY_TOL_DEG:.3f} deg: " + "; ".join(tries))
+    pytest.fail(f"no run met {RIG_STEADY_TOL_DEG:.3f} deg with nothing lost: " + "; ".join(tries))

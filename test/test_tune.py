@@ -252,7 +252,14 @@ def test_every_finished_trial_counts_its_runs(tmp_path):
     done = _finished(_study(str(out / "study.journal")))
     for t in done:                                 # 2 scenarios of 0.4 s; a pruned trial stops at its first bad run
         if t.state.name == "COMPLETE":
-            assert t.user_attrs["runs"] == 2 and t.user_attrs["sim_s"] == pytest.approx(0.8)
+            # a run stopped at the error limit is charged and the trial completes: it ran less
+            # (seen in CI: 0.747 s of the 0.8)
+            stopped = {r["scenario"]: r["aborted_at_s"] for r in t.user_attrs["scenarios"] if "aborted_at_s" in r}
+            assert t.user_attrs["runs"] == 2 and sorted(stopped) == sorted(t.user_attrs["aborted"])
+            if stopped:
+                assert 0.0 < t.user_attrs["sim_s"] < 0.8
+            else:
+                assert t.user_attrs["sim_s"] == pytest.approx(0.8)
         else:
             assert 1 <= t.user_attrs["runs"] <= 2 and t.user_attrs["sim_s"] < 0.8
     summary = json.loads((out / "tune.json").read_text())

@@ -136,7 +136,7 @@ def session_env(base: dict | None = None) -> tuple[dict, object | None]:
         # beside a session took the session's domain and read its joint states)
         domain = int(env["ROS_DOMAIN_ID"])
         lease = None if DomainLease.held_here(domain) else DomainLease.claim(domain)
-        if lease is None and not DomainLease.held_here(domain):
+        if lease is None and not DomainLease.held_here(domain):     # held by another process
             print(f"dar-sim: warning: ROS_DOMAIN_ID {env['ROS_DOMAIN_ID']} is in use by another dar_aifo run on "
                   "this machine: their topics will mix (unset ROS_DOMAIN_ID to get a free one)", file=sys.stderr)
     env.setdefault("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")

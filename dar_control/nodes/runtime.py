@@ -121,11 +121,10 @@ class DomainLease:
         """The lease of the one domain a user chose (ROS_DOMAIN_ID), so that no
         lease of this package hands it to another run meanwhile; None if a run
         of this package holds it already."""
-        lease = cls.__new__(cls)
-        lease._dir = lock_dir or os.path.join(tempfile.gettempdir(), "dar_aifo_ros_domains")
-        os.makedirs(lease._dir, exist_ok=True)
-        lease._fd = None
-        return lease if lease._take(int(domain_id)) else None
+        try:
+            return cls(lo=int(domain_id), hi=int(domain_id), lock_dir=lock_dir)
+        except RuntimeError:
+            return None
 
     def release(self) -> None:
         if self._fd is not None:

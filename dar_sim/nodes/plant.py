@@ -20,6 +20,10 @@ that lost its CPU for T ms catches up T ms of physics on its next tick (held
 command for 50 ms, then zero torque), as the rig would have moved meanwhile,
 instead of integrating T ms of a stale torque in one step or freezing time
 (issue 13); catch-ups beyond ``MAX_CATCH_UP_S`` skip the rest, with a warning.
+The catch-up runs before a command is taken if that comes first after the
+stop (a command in flight when the process stopped is delivered when it
+resumes): the stretch missed is the physics under the command in force then,
+not under one that came in after it.
 """
 from __future__ import annotations
 
@@ -61,8 +65,8 @@ LATE_TICK_S = 0.02
 
 
 class PlantNode(Node):
-    def __init__(self) -> None:
-        super().__init__("plant")
+    def __init__(self, **node_kw) -> None:
+        super().__init__("plant", **node_kw)
         self.p = declare_parameters(self, SPECS)
         self.rt_priority = realtime_priority(self.p)     # run_node raises the process to it
         scn = build_scenario(RunOptions(params=self.p["params_file"] or None,
@@ -129,7 +133,11 @@ class PlantNode(Node):
         tau = self.rejects.call(self.read_effort, raw)
         if tau is None:
             return
-        self.cmd_ns = time.time_ns()     # the ROS clock without sim time, cheaper than get_clock().now()
+        now = time.time_ns()             # the ROS clock without sim time, cheaper than get_clock().now()
+        if (not self.lockstep and self.t_wall is not None and self.cmd_ns is not None
+                and now - self.t_wall > LATE_TICK_S * 1e9):
+            self.advance(now, "a command")   # this process stopped: the time missed ran under the last one
+        self.cmd_ns = now
         self.tau = tau
         if self.lockstep and self.started:
             if self.k >= self.steps:
@@ -151,16 +159,22 @@ class PlantNode(Node):
         # between the two put up to ms of jitter into the controller's dt.)
         if not self.started:
             return
-        now = self.get_clock().now().nanoseconds
+        now = time.time_ns()             # as in on_effort
         if self.t_wall is None or self.cmd_ns is None:   # braked until the first command
             self.t_wall = now
             self.publish_state(now)
             return
+        self.advance(now, "its timer")
+
+    def advance(self, now: int, by: str) -> None:
+        """Integrate from ``t_wall`` to ``now`` [ns, system clock] under the latest
+        command (zero torque from ``stale_timeout_s`` after it came) and publish the state;
+        ``by``: what ran it (logged if late)."""
         n = (now - self.t_wall + self.dt_ns // 2) // self.dt_ns
         if n <= 0:
             return
         if n * self.dt > LATE_TICK_S:
-            self.late_tick(n)
+            self.late_tick(n, by)
         if n * self.dt > MAX_CATCH_UP_S:
             n = int(MAX_CATCH_UP_S / self.dt)
             self.t_wall = now - n * self.dt_ns
@@ -177,9 +191,9 @@ class PlantNode(Node):
             self.get_logger().info(f"done: {self.plant.t:.3f} s simulated in real time")
             request_stop()
 
-    def late_tick(self, n: int) -> None:
+    def late_tick(self, n: int, by: str) -> None:
         ms = (self.t_wall + n * self.dt_ns - self.cmd_ns) * 1e-6
-        self.get_logger().warning(f"plant tick {n * self.dt * 1e3:.0f} ms late: caught up {n} steps, the last command "
+        self.get_logger().warning(f"plant tick {n * self.dt * 1e3:.0f} ms late: caught up {n} steps on {by}, the last command "
                                   f"{ms:.0f} ms old at the end (zero torque after {self.p['stale_timeout_s'] * 1e3:g} ms)")
 
 

@@ -25,6 +25,7 @@ to mcap's Writer and defer signals instead).
 """
 from __future__ import annotations
 
+import array
 import contextlib
 import dataclasses
 import os
@@ -105,7 +106,7 @@ class _Tx:
     """Bytes to write at file offset ``start`` and the writer state once they are in the file.
 
     ``attrs`` are writer attributes, ``_pos`` and ``_pending`` included;
-    ``append`` an index record ``(list, length before, record)``.  See
+    ``append`` an index record ``(records, length before, record)`` (a list or :class:`_SpilledRecords`).  See
     :meth:`BagWriter._settle` for how they are applied.
     """
 
@@ -113,12 +114,52 @@ class _Tx:
     end: int
     blob: bytes
     attrs: dict[str, Any]
-    append: tuple[list[Any], int, Any] | None = None
+    append: tuple[Any, int, Any] | None = None
 
 
-def _tx(start: int, blob: bytes, append: tuple[list[Any], int, Any] | None = None, **attrs: Any) -> _Tx:
+def _tx(start: int, blob: bytes, append: tuple[Any, int, Any] | None = None, **attrs: Any) -> _Tx:
     end = start + len(blob)
     return _Tx(start, end, blob, {**attrs, "_pos": end, "_pending": None}, append)
+
+
+class _SpilledRecords:
+    """Record bytes appended to an unnamed temporary file (the summary's chunk
+    indexes: ~190 B per chunk, at 7 x 1 kHz in 64 KiB chunks ~15 MiB an hour
+    that would stay in memory); the memory kept is one 8-byte end offset per record.
+
+    ``records[n:] = [record]`` (how a transaction applies its index record,
+    :meth:`BagWriter._settle`) stores ``record`` as the n-th and drops any
+    after it; done again, from a signal handler that settles the same
+    transaction halfway through it, it leaves the same state: the write is
+    positional and the offsets change in one slice assignment.
+    """
+
+    def __init__(self, directory: Path) -> None:
+        import tempfile
+
+        self._file = tempfile.TemporaryFile(dir=directory)   # unnamed where the OS allows: gone with the process
+        self._fd = self._file.fileno()
+        self._ends = array.array("Q")
+
+    def __len__(self) -> int:
+        return len(self._ends)
+
+    def __setitem__(self, where: slice, records: list[bytes]) -> None:
+        (record,) = records
+        n = where.start
+        at = self._ends[n - 1] if n else 0
+        os.pwrite(self._fd, record, at)
+        self._ends[n:] = array.array("Q", [at + len(record)])
+
+    def __iter__(self) -> Iterator[bytes]:
+        start = 0
+        for end in self._ends:
+            yield os.pread(self._fd, end - start, start)
+            start = end
+
+    def discard(self) -> None:
+        """Free the disk space (the file stays open: a settle that a close() cut into may still write)."""
+        os.ftruncate(self._fd, 0)
 
 
 _CLOSE_ATTEMPTS = 10   # signals landing inside close() that it absorbs before it gives up (close() again resumes)
@@ -216,9 +257,7 @@ class BagWriter:
         self._chunk = bytearray()
         self._idx: list[tuple[int, int, int, int]] = []   # (channel, log time, offset, end) per message
         self._stats = _Stats()
-        # the chunk indexes for the summary, as record bytes: a ChunkIndex object is ~830 B of
-        # memory against ~190 (at 7 x 1 kHz, 22 chunks/s: 66 MiB an hour as objects)
-        self._chunk_indexes: list[bytes] = []
+        self._chunk_indexes = _SpilledRecords(self.path)     # for the summary, on disk
         self._metadata_indexes: list[MetadataIndex] = []
         header = _MAGIC + _record_bytes(Header(profile="ros2", library=f"dar_aifo/{_version()}"))
         self._run(lambda: _tx(0, header) if self._pos == 0 else None)
@@ -510,6 +549,7 @@ class BagWriter:
             fd, self._fd = self._fd, -1
             if fd >= 0:
                 os.close(fd)
+        self._chunk_indexes.discard()
         if not self._closed:
             meta = self.path / "metadata.yaml"
             tmp = meta.with_name("metadata.yaml.tmp")

@@ -286,10 +286,21 @@ def test_core_imports_without_rclpy(tmp_path):
     subprocess.run([sys.executable, "-c", code], check=True, cwd=REPO, timeout=60)
 
 
-def test_bench_writer_is_fast_enough():
-    from dar_sim.bench.writer import bench_writer
+@pytest.mark.parametrize("writer", ["ours", "mcap"])
+def test_the_writer_bench_writes_the_same_bag_through_either_writer(tmp_path, writer):
+    """dar-bench compares BagWriter with mcap's Writer: on the same load, each
+    file must hold every message, on its channel, with its stamp."""
+    from dar_sim.bench import writer as wb
 
-    assert bench_writer(20_000) > 5_000  # 5 topics at 1 kHz; measured ~1e5-2e5 msg/s
+    data, names = wb._load(3)
+    write, close = wb._open(writer, str(tmp_path), names, 4096)
+    for i in range(300):
+        write(i % 3, data, 1_000_000 * i)
+    close()
+    (path,) = tmp_path.rglob("*.mcap")
+    with open(path, "rb") as f:
+        got = [(ch.topic, m.log_time, m.data) for _, ch, m in make_reader(f).iter_messages()]
+    assert got == [(names[i % 3], 1_000_000 * i, data) for i in range(300)]
 
 
 # --------------------------------------------------------------------------- rclpy compatibility

@@ -64,6 +64,9 @@ recorder_msgs_per_s, bridge_frames_per_s, bridge_round_trip_us_p99
 bag_writer_msgs_per_s, bag_writer_rss_bytes_per_msg
     BagWriter alone (dar_sim.bench.writer): write rate, and the memory an
     open bag keeps per message (a long recording's RSS growth).
+mcap_writer_msgs_per_s, mcap_writer_rss_bytes_per_msg
+    the same two for the mcap library's Writer on the same load (the peer
+    BagWriter is kept against: docs/topics.md "Bags").
 """
 from __future__ import annotations
 
@@ -190,7 +193,7 @@ UNITS = {"controller_step_us_p50": "us", "controller_step_us_p99": "us", "contro
          "tune_wall_s": "s", "tune_trials": "trials", "tune_runs": "runs", "tune_pruned": "trials",
          "tune_jobs": "processes", "lockstep_steps_per_s": "steps/s", "bare_ring_steps_per_s": "laps/s",
          "lockstep_cpu_us_per_step": "us", "recorder_msgs_per_s": "msg/s", "bag_writer_msgs_per_s": "msg/s",
-         "bag_writer_rss_bytes_per_msg": "B"}
+         "bag_writer_rss_bytes_per_msg": "B", "mcap_writer_msgs_per_s": "msg/s", "mcap_writer_rss_bytes_per_msg": "B"}
 
 
 def _graph(mode: str, seconds: float, rate_hz: float = 1000.0, rt_priority: int = 0):
@@ -342,8 +345,11 @@ def bench_optional() -> dict:
     from .recorder import record_bench
     from .writer import bench_writer, writer_memory_per_message
 
-    return {"recorder_msgs_per_s": record_bench(5.0), **bridge_bench(5.0), "bag_writer_msgs_per_s": bench_writer(),
-            "bag_writer_rss_bytes_per_msg": writer_memory_per_message()}
+    out = {"recorder_msgs_per_s": record_bench(5.0), **bridge_bench(5.0)}
+    for kind, key in (("ours", "bag_writer"), ("mcap", "mcap_writer")):
+        out[f"{key}_msgs_per_s"] = bench_writer(writer=kind)
+        out[f"{key}_rss_bytes_per_msg"] = writer_memory_per_message(writer=kind)
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:

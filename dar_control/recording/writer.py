@@ -34,6 +34,7 @@ import signal
 import struct
 import threading
 import warnings
+import weakref
 import zlib
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from pathlib import Path
@@ -140,6 +141,7 @@ class _SpilledRecords:
         self._file = tempfile.TemporaryFile(dir=directory)   # unnamed where the OS allows: gone with the process
         self._fd = self._file.fileno()
         self._ends = array.array("Q")
+        weakref.finalize(self, self._file.close)             # closed with the writer, not by the collector's warning
 
     def __len__(self) -> int:
         return len(self._ends)

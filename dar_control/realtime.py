@@ -58,7 +58,8 @@ def rt_throttling_warning(cpus: int | None = None, root: str = "/proc/sys/kernel
     tasks may use ``sched_rt_runtime_us`` of every ``sched_rt_period_us`` on a
     CPU, and a loop whose SCHED_FIFO share per CPU comes near that is stopped
     for the rest of the period (gaps of ~25 ms, exactly 1 s apart, measured
-    on 2 CPUs). None where throttling is off (-1) or the CPUs are ample."""
+    on 2 CPUs). None where throttling is off (-1, or a runtime of the whole
+    period: the kernel then never throttles) or the CPUs are ample."""
     try:
         with open(os.path.join(root, "sched_rt_runtime_us")) as fh:
             runtime = int(fh.read())
@@ -67,7 +68,7 @@ def rt_throttling_warning(cpus: int | None = None, root: str = "/proc/sys/kernel
     except (OSError, ValueError):
         return None
     cpus = (os.cpu_count() or 1) if cpus is None else cpus
-    if runtime < 0 or period <= 0 or LOOP_RT_CPUS / cpus < 0.5 * runtime / period:
+    if runtime < 0 or period <= 0 or runtime >= period or LOOP_RT_CPUS / cpus < 0.5 * runtime / period:
         return None
     return (f"real-time throttling is on (kernel.sched_rt_runtime_us = {runtime} of {period}) and the loop's "
             f"SCHED_FIFO processes use ~{LOOP_RT_CPUS} of {cpus} CPUs: the kernel may stop them for the rest of "

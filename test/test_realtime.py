@@ -165,4 +165,5 @@ def test_rt_throttling_warning_where_the_loop_can_reach_the_budget(tmp_path):
     assert note and "sched_rt_runtime_us = 950000 of 1000000" in note and "of 2 CPUs" in note
     assert rt_throttling_warning(cpus=8, root=root) is None              # ample CPUs
     assert rt_throttling_warning(cpus=2, root=_kernel(tmp_path, -1)) is None   # throttling off
+    assert rt_throttling_warning(cpus=2, root=_kernel(tmp_path, 1_000_000)) is None   # the whole period: never throttled
     assert rt_throttling_warning(cpus=2, root=str(tmp_path / "missing")) is None

@@ -92,7 +92,8 @@ def test_the_oracle_bounds_the_adaptive_scheme(default):
 
 
 @pytest.mark.xfail(strict=True, reason="4096 counts + the bridge's observer, the arms' true error: phase 1 "
-                   "0.044 deg, hold 0.122 deg (q4; 1.4 counts): with motor 3 at 20 % the s-loop has a "
+                   "0.044 deg, hold 0.125 deg (q4; 1.4 counts; 0.121-0.214 over a 1 % neighbourhood of g and the "
+                   "observer's memory, test/encoder_sensitivity.py): with motor 3 at 20 % the s-loop has a "
                    "2.7 Hz pair at damping 0.5 that the quantisation keeps ringing (docs/paper_readings.md)")
 def test_encoder_steady_error(encoder):
     _, m = encoder

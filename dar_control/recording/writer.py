@@ -20,8 +20,8 @@ contents); a file without footer is read as far as its complete chunks go,
 with a :class:`TruncatedBagWarning`.
 
 Over 500 lines: the transactions that keep the counts equal to the file
-whatever a signal interrupts (issue 15, item 4, would hand the file format
-to mcap's Writer and defer signals instead).
+whatever a signal interrupts. Why this writer and not mcap's ``Writer``
+(speed, memory per message, signals): docs/topics.md "Bags".
 """
 from __future__ import annotations
 

@@ -26,14 +26,18 @@ from dar_sim.sensor import rig_encoder
 SCALES = (0.99, 0.995, 1.0, 1.005, 1.01)
 
 
+def steady_per_joint(m: dict) -> list[float]:
+    """Per joint, the larger steady max |e| of phase 1 and of the hold [deg] (run_metrics' ``m``)."""
+    return [max(a, b) for a, b in zip(m["phases"]["phase1"]["steady_max_error_deg"],
+                                      m["phases"]["phase2"]["steady_max_error_deg"])]
+
+
 def steady_max_deg(g: float, c: float, memory_ms: float, folder: Path) -> float:
     params = folder / "gains.yaml"
     params.write_text(yaml.safe_dump({"controller": {"adaptation_gain": g, "torque_integral_gain": c}}))
     sensor = dataclasses.replace(rig_encoder(), time_constant_ms=memory_ms)
-    m = run_metrics(run_offline(build_scenario(RunOptions(params=str(params), sensor=sensor))).run)
-    phases = m["phases"]
-    return max(max(a, b) for a, b in zip(phases["phase1"]["steady_max_error_deg"],
-                                         phases["phase2"]["steady_max_error_deg"]))
+    return max(steady_per_joint(run_metrics(run_offline(build_scenario(RunOptions(params=str(params),
+                                                                                  sensor=sensor))).run)))
 
 
 def main() -> None:

@@ -16,6 +16,7 @@ from dar_control.analysis.metrics import run_metrics
 from dar_sim.offline import run_offline
 from dar_sim.scenario import RunOptions, build_scenario
 from dar_sim.sensor import rig_encoder
+from encoder_sensitivity import steady_per_joint as _steady
 
 STEADY_DEG = 0.02
 FAULT_DEV_DEG = 0.15
@@ -42,11 +43,6 @@ def default_30s():
 @pytest.fixture(scope="module")
 def encoder():
     return _metrics(sensor=ENCODER)
-
-
-def _steady(m):
-    return [max(a, b) for a, b in zip(m["phases"]["phase1"]["steady_max_error_deg"],
-                                      m["phases"]["phase2"]["steady_max_error_deg"])]
 
 
 def test_the_default_is_torque_space(default):
